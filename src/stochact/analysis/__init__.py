@@ -1,0 +1,1 @@
+"""Measurements on demonstrations and policies: joint fidelity and stochasticity analysis."""

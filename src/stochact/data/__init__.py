@@ -1,0 +1,1 @@
+"""Demonstration datasets: the robomimic-layout HDF5 store, collection, and synthetic ground-truth problems."""
