@@ -1,11 +1,36 @@
 """stochact: imitation learning from stochastic demonstrations.
 
+    policy = stochact.make_policy("autoregressive", observation_space, action_space)
+    stochact.train(policy, stochact.Demonstrations(observations, actions), steps=2000)
+    actions = policy.sample(observations)
+
 Importing the package registers the benchmark tasks with Gymnasium (`stochact/Reach-v0`, ...).
 """
 
-from stochact import envs  # noqa: F401  (registers the tasks)
-from stochact.experts import Expert, make_expert
-
 __version__ = "0.1.0"
 
-__all__ = ["Expert", "make_expert", "__version__"]
+from stochact import envs  # noqa: E402,F401  (registers the tasks)
+from stochact.data.demonstrations import Demonstrations  # noqa: E402
+from stochact.experts import Expert, make_expert  # noqa: E402
+from stochact.heads import HEADS, PAPER_METHODS  # noqa: E402
+from stochact.policy import Policy, load_policy, make_policy  # noqa: E402
+from stochact.train import train  # noqa: E402
+
+
+def methods() -> tuple[str, ...]:
+    """The registered method names, e.g. for `make_policy`."""
+    return tuple(HEADS)
+
+
+__all__ = [
+    "Demonstrations",
+    "Expert",
+    "PAPER_METHODS",
+    "Policy",
+    "__version__",
+    "load_policy",
+    "make_expert",
+    "make_policy",
+    "methods",
+    "train",
+]

@@ -1,0 +1,129 @@
+"""Observation encoders shared by every head: o -> feature vector f = pi_f(o) (the paper's Eq. 2).
+
+One class covers vectors, images and Dicts of both: each image goes through its own small CNN, all vector entries
+are normalised with statistics from the demonstrations and concatenated, and an MLP trunk fuses everything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from stochact.spaces import ObservationSpec
+
+
+@dataclass
+class EncoderConfig:
+    """Shared observation encoder.
+
+    The defaults suit the benchmark tasks; `trunk_sizes=(128,), feature_dim=16` is the paper's line-following
+    network (FC128-ReLU-FC16).
+    """
+
+    trunk_sizes: tuple[int, ...] = (256,)
+    """Hidden layers of the fusion MLP, before the feature layer."""
+    feature_dim: int = 128
+    """Width of the feature vector every head reads."""
+    cnn_channels: tuple[int, ...] = (32, 32, 64, 64)
+    """Channels of the stride-2 conv layers per image; four layers take 150x150 down to 10x10."""
+    image_features: int = 128
+    """Width of each image's embedding after the CNN."""
+    random_shift: int = 0
+    """Pixels of random-shift augmentation during training (DrQ uses 4 at 84x84); 0 disables it."""
+
+    def __post_init__(self) -> None:
+        self.trunk_sizes = tuple(int(s) for s in self.trunk_sizes)
+        self.cnn_channels = tuple(int(c) for c in self.cnn_channels)
+        if self.feature_dim < 1:
+            raise ValueError(f"feature_dim must be >= 1, got {self.feature_dim}")
+        if any(s < 1 for s in self.trunk_sizes):
+            raise ValueError(f"trunk_sizes must be positive, got {self.trunk_sizes}")
+        if not self.cnn_channels or any(c < 1 for c in self.cnn_channels):
+            raise ValueError(f"cnn_channels must be a non-empty tuple of positive ints, got {self.cnn_channels}")
+        if self.random_shift < 0:
+            raise ValueError(f"random_shift must be >= 0 pixels, got {self.random_shift}")
+
+
+def mlp(sizes: list[int], activate_last: bool = False) -> nn.Sequential:
+    """Linear layers with ReLU between them (and after the last one if `activate_last`)."""
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(fan_in, fan_out))
+        if i < len(sizes) - 2 or activate_last:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def random_shift(images: torch.Tensor, pad: int) -> torch.Tensor:
+    """DrQ augmentation: replicate-pad by `pad` pixels, crop back at a random offset per image. (B, C, H, W)."""
+    _, _, height, width = images.shape
+    padded = F.pad(images, (pad, pad, pad, pad), mode="replicate")
+    offsets = torch.randint(0, 2 * pad + 1, (len(images), 2)).tolist()
+    return torch.stack([padded[i, :, y : y + height, x : x + width] for i, (y, x) in enumerate(offsets)])
+
+
+class ImageEncoder(nn.Module):
+    """uint8 (B, H, W, C) -> (B, image_features). Pixels are scaled to [-0.5, 0.5] inside the model."""
+
+    def __init__(self, shape: tuple[int, int, int], config: EncoderConfig):
+        super().__init__()
+        height, width, channels = shape
+        layers: list[nn.Module] = []
+        fan_in = channels
+        for i, fan_out in enumerate(config.cnn_channels):
+            kernel = 5 if i == 0 else 3
+            layers += [nn.Conv2d(fan_in, fan_out, kernel, stride=2, padding=kernel // 2), nn.ReLU()]
+            fan_in = fan_out
+        self.conv = nn.Sequential(*layers)
+        with torch.no_grad():
+            spatial = self.conv(torch.zeros(1, channels, height, width)).shape[-2:]
+        self.project = nn.Linear(fan_in * spatial[0] * spatial[1], config.image_features)
+        self.shift = config.random_shift
+
+    def forward(self, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
+        x = images.permute(0, 3, 1, 2).float() / 255.0 - 0.5  # (B, C, H, W)
+        if augment and self.shift > 0:
+            x = random_shift(x, self.shift)
+        return F.relu(self.project(self.conv(x).flatten(1)))
+
+
+class ObservationEncoder(nn.Module):
+    """Any supported observation -> (B, feature_dim), with vector normalisation held as buffers."""
+
+    def __init__(self, spec: ObservationSpec, config: EncoderConfig):
+        super().__init__()
+        self.spec = spec
+        self.config = config
+        self.image_keys = [f.key for f in spec.fields if f.kind == "image"]
+        self.vector_keys = [f.key for f in spec.fields if f.kind == "vector"]
+        self.images = nn.ModuleDict({str(f.key): ImageEncoder(f.shape, config) for f in spec.fields if f.kind == "image"})
+        vector_width = sum(f.shape[0] for f in spec.fields if f.kind == "vector")
+        self.register_buffer("obs_mean", torch.zeros(vector_width))
+        self.register_buffer("obs_std", torch.ones(vector_width))
+        fused = vector_width + config.image_features * len(self.image_keys)
+        self.trunk = mlp([fused, *config.trunk_sizes, config.feature_dim], activate_last=True)
+        self.feature_dim = config.feature_dim
+
+    def fit_normalization(self, vectors: torch.Tensor) -> None:
+        """Standardise vector inputs with the demonstrations' statistics (constant entries keep std 1)."""
+        if vectors.shape[1] == 0:
+            return
+        std = vectors.std(dim=0, unbiased=False)
+        self.obs_mean.copy_(vectors.mean(dim=0))
+        self.obs_std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
+
+    def vectors(self, observations: dict[str | None, torch.Tensor]) -> torch.Tensor:
+        """Concatenated raw vector entries, (B, vector_width)."""
+        parts = [observations[key] for key in self.vector_keys]
+        if not parts:
+            batch = len(next(iter(observations.values())))
+            return torch.zeros(batch, 0, device=self.obs_mean.device)
+        return torch.cat(parts, dim=1)
+
+    def forward(self, observations: dict[str | None, torch.Tensor], augment: bool = False) -> torch.Tensor:
+        parts = [(self.vectors(observations) - self.obs_mean) / self.obs_std]
+        parts += [self.images[str(key)](observations[key], augment) for key in self.image_keys]
+        return self.trunk(torch.cat(parts, dim=1))

@@ -1,0 +1,81 @@
+"""The interface every action head implements, so the trainer, the policy and the tests treat them alike."""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
+
+import torch
+from torch import nn
+
+from stochact.spaces import ActionSpec
+
+if TYPE_CHECKING:
+    from stochact.policy import Policy
+
+Batch = dict[str | None, torch.Tensor]
+
+
+@dataclass
+class HeadConfig:
+    """Fields every head has; each head's config subclasses this and documents its own."""
+
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layers of the head's MLP(s)."""
+
+    def __post_init__(self) -> None:
+        self.hidden_sizes = tuple(int(s) for s in self.hidden_sizes)
+        if any(s < 1 for s in self.hidden_sizes):
+            raise ValueError(f"hidden_sizes must be positive ints, got {self.hidden_sizes}")
+
+
+class Head(nn.Module, abc.ABC):
+    """Maps encoder features to a distribution over joint actions.
+
+    Actions inside a head are float tensors (B, D): category indices for categorical dimensions, normalised values
+    for continuous ones (see `stochact.spaces`).
+    """
+
+    config_class: ClassVar[type[HeadConfig]] = HeadConfig
+
+    def __init__(self, feature_dim: int, spec: ActionSpec, config: HeadConfig):
+        super().__init__()
+        self.check_supported(spec)
+        self.spec = spec
+        self.config = config
+
+    @classmethod
+    def check_supported(cls, spec: ActionSpec) -> None:
+        """Raise ValueError if this head cannot model `spec` (override where a head is restricted)."""
+
+    def loss(self, features: torch.Tensor, actions: torch.Tensor, progress: float) -> tuple[torch.Tensor, dict[str, float]]:
+        """Training loss on a batch and named metrics; `progress` in [0, 1] is the fraction of training done.
+
+        Used by the default `training_step`; heads that override that (GANs) need not implement it.
+        """
+        raise NotImplementedError(f"{type(self).__name__} trains through its own training_step")
+
+    @abc.abstractmethod
+    def sample(self, features: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """One joint action per row of `features`, (B, D)."""
+
+    def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log p(a | o) per row, (B,), where the head makes it tractable."""
+        raise NotImplementedError(f"the {type(self).__name__} has no tractable log-likelihood")
+
+    def configure_optimizers(self, policy: "Policy", lr: float) -> dict[str, torch.optim.Optimizer]:
+        """One Adam over the whole policy (the paper trains every network with Adam)."""
+        return {"policy": torch.optim.Adam(policy.parameters(), lr=lr)}
+
+    def training_step(
+        self, policy: "Policy", observations: Batch, actions: torch.Tensor, optimizers: dict[str, torch.optim.Optimizer], progress: float
+    ) -> dict[str, float]:
+        """One update on a batch; heads with several optimisers (GANs) override this."""
+        features = policy.encoder(observations, augment=True)
+        loss, metrics = self.loss(features, actions, progress)
+        optimizer = optimizers["policy"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        return {"loss": loss.item(), **metrics}

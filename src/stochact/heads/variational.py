@@ -1,0 +1,123 @@
+"""Variational action prediction: a latent z explains the choice the observation does not (the paper's Sec. IV-C).
+
+    prior      p(z)         uniform categorical (default) or N(0, I)
+    posterior  q(z | o, a)  an MLP on [features, action]
+    decoder    p(a | o, z)  factorised over dimensions: within one z the dimensions are independent, and z carries
+                            the correlation between them (which mode the expert chose)
+
+Training maximises the ELBO, E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z)). The categorical latent is relaxed with
+a straight-through Gumbel-softmax whose temperature is annealed; the Gaussian one uses the reparameterisation trick.
+At test time z is drawn from the prior, never fixed at its mean, so every learned mode keeps its share.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch.nn import functional as F
+
+from stochact.encoders import mlp
+from stochact.heads.base import Head
+from stochact.heads.distributions import Factorized, encode_actions, encoding_width, gumbel, normal
+from stochact.heads.independent import IndependentConfig
+from stochact.spaces import ActionSpec
+
+
+@dataclass
+class VariationalConfig(IndependentConfig):
+    latent: Literal["categorical", "gaussian"] = "categorical"
+    """Latent family: a uniform categorical (the paper's choice) or a standard Gaussian."""
+    latent_size: int = 8
+    """Categories of the categorical latent (at least the number of modes), or dimensions of the Gaussian one."""
+    beta: float = 1.0
+    """KL weight. 1 is the true ELBO; smaller values loosen the bound and let z carry more. The paper notes results
+    are sensitive to it; 1 works on every benchmark task here because the factorised decoder cannot model the
+    modes without z, so the latent is not ignored."""
+    kl_warmup: float = 0.3
+    """Fraction of training over which the KL weight ramps from 0 to beta. Without it the decoder learns to ignore
+    z before the posterior says anything (posterior collapse) and the head degenerates to the independent one."""
+    temperature_start: float = 1.0
+    """Gumbel-softmax temperature at the start of training."""
+    temperature_end: float = 0.5
+    """Temperature at the end; annealed geometrically with training progress."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.latent not in ("categorical", "gaussian"):
+            raise ValueError(f"latent must be 'categorical' or 'gaussian', got {self.latent!r}")
+        if self.latent_size < 1:
+            raise ValueError(f"latent_size must be >= 1, got {self.latent_size}")
+        if not 0 <= self.kl_warmup <= 1:
+            raise ValueError(f"kl_warmup must be a fraction of training in [0, 1], got {self.kl_warmup}")
+        if self.beta < 0:
+            raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if not 0 < self.temperature_end <= self.temperature_start:
+            raise ValueError(
+                f"need 0 < temperature_end <= temperature_start, got {self.temperature_end} and {self.temperature_start}"
+            )
+
+
+class VariationalHead(Head):
+    config_class = VariationalConfig
+
+    def __init__(self, feature_dim: int, spec: ActionSpec, config: VariationalConfig):
+        super().__init__(feature_dim, spec, config)
+        self.config: VariationalConfig = config
+        size = config.latent_size
+        posterior_out = size if config.latent == "categorical" else 2 * size
+        self.posterior = mlp([feature_dim + encoding_width(spec), *config.hidden_sizes, posterior_out])
+        self.decoder = Factorized(feature_dim + size, spec, config.hidden_sizes, config.num_components)
+
+    def _posterior(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.posterior(torch.cat([features, encode_actions(self.spec, actions)], dim=1))
+
+    def _kl(self, posterior: torch.Tensor) -> torch.Tensor:
+        if self.config.latent == "categorical":
+            log_q = F.log_softmax(posterior, dim=-1)
+            return (log_q.exp() * log_q).sum(-1) + math.log(self.config.latent_size)  # KL(q || uniform)
+        mean, log_var = posterior.chunk(2, dim=-1)
+        return 0.5 * (mean**2 + log_var.exp() - 1 - log_var).sum(-1)
+
+    def loss(self, features, actions, progress):
+        cfg = self.config
+        posterior = self._posterior(features, actions)
+        if cfg.latent == "categorical":
+            temperature = cfg.temperature_start * (cfg.temperature_end / cfg.temperature_start) ** progress
+            z = F.gumbel_softmax(posterior, tau=temperature, hard=True)
+        else:
+            mean, log_var = posterior.chunk(2, dim=-1)
+            z = mean + (0.5 * log_var).exp() * torch.randn_like(mean)
+        nll = -self.decoder.log_prob(torch.cat([features, z], dim=1), actions).mean()
+        kl = self._kl(posterior).mean()
+        weight = cfg.beta * min(1.0, progress / cfg.kl_warmup) if cfg.kl_warmup > 0 else cfg.beta
+        return nll + weight * kl, {"nll": nll.item(), "kl": kl.item(), "kl_weight": weight}
+
+    def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The ELBO per row (beta = 1): a lower bound on log p(a|o), exact in expectation over a categorical z."""
+        posterior = self._posterior(features, actions)
+        if self.config.latent == "categorical":
+            q = F.softmax(posterior, dim=-1)  # (B, K)
+            eye = torch.eye(self.config.latent_size, device=features.device)
+            expected = sum(
+                q[:, k] * self.decoder.log_prob(torch.cat([features, eye[k].expand(len(features), -1)], 1), actions)
+                for k in range(self.config.latent_size)
+            )
+        else:
+            mean, log_var = posterior.chunk(2, dim=-1)
+            noise = torch.randn(16, *mean.shape, generator=torch.Generator().manual_seed(0)).to(features.device)
+            expected = torch.stack(
+                [self.decoder.log_prob(torch.cat([features, mean + (0.5 * log_var).exp() * e], 1), actions) for e in noise]
+            ).mean(0)
+        return expected - self._kl(posterior)
+
+    def sample(self, features, generator=None):
+        size, batch = self.config.latent_size, len(features)
+        if self.config.latent == "categorical":
+            index = gumbel((batch, size), generator, features.device).argmax(-1)  # uniform prior
+            z = F.one_hot(index, size).float()
+        else:
+            z = normal((batch, size), generator, features.device)
+        return self.decoder.sample(torch.cat([features, z], dim=1), generator)

@@ -1,0 +1,207 @@
+"""A policy = a shared observation encoder + one action head, with the normalisation learned from demonstrations.
+
+Checkpoints are a folder with `model.safetensors` (weights and normalisation buffers) and `policy.json` (method,
+configs, spaces, package version): enough to rebuild the model without unpickling anything.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors.torch
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from stochact.encoders import EncoderConfig, ObservationEncoder
+from stochact.heads import HEADS, HeadConfig, head_class
+from stochact.spaces import ActionSpec, Observation, ObservationSpec, space_from_json, space_to_json
+
+CHECKPOINT_FORMAT = "stochact-policy/1"
+WEIGHTS_FILE = "model.safetensors"
+CONFIG_FILE = "policy.json"
+
+
+class Policy(nn.Module):
+    """Numpy in, numpy out: `sample` and `log_prob` take batches in the env's layout."""
+
+    def __init__(
+        self,
+        method: str,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        encoder_config: EncoderConfig | None = None,
+        head_config: HeadConfig | None = None,
+    ):
+        super().__init__()
+        head_type = head_class(method)
+        self.method = method
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.obs_spec = ObservationSpec(observation_space)
+        self.action_spec = ActionSpec(action_space)
+        self.encoder_config = encoder_config or EncoderConfig()
+        self.head_config = head_config or head_type.config_class()
+        if not isinstance(self.head_config, head_type.config_class):
+            raise ValueError(f"method {method!r} needs a {head_type.config_class.__name__}, got {type(self.head_config).__name__}")
+        self.encoder = ObservationEncoder(self.obs_spec, self.encoder_config)
+        self.head = head_type(self.encoder.feature_dim, self.action_spec, self.head_config)
+        # Continuous action dimensions are standardised with the demonstrations' statistics; categorical ones pass.
+        self.register_buffer("action_mean", torch.zeros(len(self.action_spec)))
+        self.register_buffer("action_std", torch.ones(len(self.action_spec)))
+        self.eval()
+
+    @property
+    def device(self) -> torch.device:
+        return self.action_mean.device
+
+    def observation_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]:
+        """Validate a numpy batch and move it to the policy's device (images stay uint8)."""
+        return {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
+
+    def action_tensor(self, actions: Any) -> torch.Tensor:
+        """Validate env-layout actions and return the head's (B, D) layout, continuous entries standardised."""
+        values = torch.as_tensor(self.action_spec.to_model(actions), device=self.device)
+        return (values - self.action_mean) / self.action_std
+
+    def fit_normalization(self, observations: dict[str | None, torch.Tensor], actions: torch.Tensor) -> None:
+        """Statistics from the demonstrations (`actions` in model layout, not yet standardised)."""
+        self.encoder.fit_normalization(self.encoder.vectors(observations).float())
+        continuous = torch.as_tensor(~self.action_spec.categorical_mask, device=self.device)
+        mean, std = actions.mean(dim=0), actions.std(dim=0, unbiased=False)
+        std = torch.where(std > 1e-6, std, torch.ones_like(std))
+        self.action_mean.copy_(torch.where(continuous, mean, torch.zeros_like(mean)))
+        self.action_std.copy_(torch.where(continuous, std, torch.ones_like(std)))
+
+    @torch.inference_mode()
+    def sample(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
+        """One action per observation in the batch, in the action space's dtype and layout."""
+        features = self.encoder(self.observation_tensors(observations))
+        values = self.head.sample(features, generator) * self.action_std + self.action_mean
+        return self.action_spec.from_model(values.cpu().numpy())
+
+    @torch.inference_mode()
+    def log_prob(self, observations: Observation, actions: Any) -> np.ndarray:
+        """log p(a|o) per row where the head makes it tractable; the ELBO (a lower bound) for `variational`.
+
+        Continuous dimensions are densities of the standardised action (a constant shift per dataset).
+        """
+        features = self.encoder(self.observation_tensors(observations))
+        target = self.action_tensor(actions)
+        if len(target) != len(features):
+            raise ValueError(f"got {len(features)} observations but {len(target)} actions")
+        return self.head.log_prob(features, target).cpu().numpy()
+
+    def config_dict(self) -> dict[str, Any]:
+        from stochact import __version__
+
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "stochact_version": __version__,
+            "method": self.method,
+            "encoder_config": dataclasses.asdict(self.encoder_config),
+            "head_config": dataclasses.asdict(self.head_config),
+            "observation_space": space_to_json(self.observation_space),
+            "action_space": space_to_json(self.action_space),
+        }
+
+    def save(self, directory: str | os.PathLike) -> Path:
+        """Write the checkpoint folder; each file is written to a temporary name and renamed, never half-written."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        tensors = {name: t.detach().cpu().contiguous() for name, t in self.state_dict().items()}
+        for name, write in (
+            (WEIGHTS_FILE, lambda path: safetensors.torch.save_file(tensors, path)),
+            (CONFIG_FILE, lambda path: Path(path).write_text(json.dumps(self.config_dict(), indent=2))),
+        ):
+            fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{name}.")
+            os.close(fd)
+            try:
+                write(tmp)
+                os.replace(tmp, directory / name)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+        return directory
+
+
+def _build_config(config_type: type, values: dict[str, Any], what: str):
+    known = {f.name for f in dataclasses.fields(config_type)}
+    unknown = set(values) - known
+    if unknown:
+        raise ValueError(f"unknown {what} option(s) {sorted(unknown)}; valid options: {sorted(known)}")
+    return config_type(**values)
+
+
+def make_policy(
+    method: str, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0, **overrides: Any
+) -> Policy:
+    """Build a policy; `overrides` set fields of `EncoderConfig` or of the method's head config by name.
+
+    Weights are initialised from `seed` without touching the caller's global torch RNG.
+    """
+    head_type = head_class(method)
+    encoder_fields = {f.name for f in dataclasses.fields(EncoderConfig)}
+    head_fields = {f.name for f in dataclasses.fields(head_type.config_class)}
+    unknown = set(overrides) - encoder_fields - head_fields
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {sorted(unknown)} for method {method!r}; valid options: {sorted(encoder_fields | head_fields)}"
+        )
+    encoder_config = EncoderConfig(**{k: v for k, v in overrides.items() if k in encoder_fields})
+    head_config = head_type.config_class(**{k: v for k, v in overrides.items() if k in head_fields})
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return Policy(method, observation_space, action_space, encoder_config, head_config)
+
+
+def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:
+    """Rebuild a saved policy in eval mode; any mismatch or damage is a ValueError naming it."""
+    directory = Path(directory)
+    config_path, weights_path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
+    for path in (config_path, weights_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"not a stochact checkpoint: {path} is missing")
+    try:
+        config = json.loads(config_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"checkpoint config {config_path} is not valid JSON ({error})") from None
+    if not isinstance(config, dict) or config.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{config_path} is not a {CHECKPOINT_FORMAT} checkpoint (format={config.get('format') if isinstance(config, dict) else None!r})")
+    method = config.get("method")
+    if method not in HEADS:
+        raise ValueError(f"checkpoint {directory} uses unknown method {method!r}; known methods: {', '.join(HEADS)}")
+    head_type = HEADS[method]
+    policy = Policy(
+        method,
+        space_from_json(config["observation_space"]),
+        space_from_json(config["action_space"]),
+        _build_config(EncoderConfig, config["encoder_config"], "encoder"),
+        _build_config(head_type.config_class, config["head_config"], f"{method} head"),
+    )
+    try:
+        tensors = safetensors.torch.load_file(weights_path)
+    except Exception as error:  # safetensors raises its own error types for damaged files
+        raise ValueError(f"weights file {weights_path} is damaged or truncated ({error})") from None
+    expected = policy.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    wrong = sorted(k for k in set(expected) & set(tensors) if expected[k].shape != tensors[k].shape)
+    if missing or unexpected or wrong:
+        details = []
+        if missing:
+            details.append(f"missing {missing[:3]}")
+        if unexpected:
+            details.append(f"unexpected {unexpected[:3]}")
+        if wrong:
+            k = wrong[0]
+            details.append(f"shape of {k} is {tuple(tensors[k].shape)}, the architecture needs {tuple(expected[k].shape)}")
+        raise ValueError(f"weights in {weights_path} do not match the {method} architecture: {'; '.join(details)}")
+    policy.load_state_dict(tensors)
+    return policy.to(device or "cpu").eval()

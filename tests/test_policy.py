@@ -1,0 +1,113 @@
+"""Checkpoints and bad input: every failure is a clear error, never a silent wrong answer."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+import stochact
+
+OBS = spaces.Box(-1.0, 1.0, (3,), np.float32)
+ACT = spaces.MultiDiscrete([3, 3])
+
+
+@pytest.fixture
+def saved(tmp_path):
+    policy = stochact.make_policy("autoregressive", OBS, ACT, hidden_sizes=(16,))
+    return policy, policy.save(tmp_path / "ckpt")
+
+
+def test_checkpoint_is_safetensors_plus_json(saved):
+    _, path = saved
+    config = json.loads((path / "policy.json").read_text())
+    assert config["method"] == "autoregressive" and config["stochact_version"] == stochact.__version__
+    assert config["head_config"]["hidden_sizes"] == [16]
+    assert (path / "model.safetensors").read_bytes()[8:9] == b"{"  # safetensors header, not a pickle
+    assert sorted(p.name for p in path.iterdir()) == ["model.safetensors", "policy.json"]
+
+
+def test_truncated_weights_are_reported(saved):
+    _, path = saved
+    weights = path / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:100])
+    with pytest.raises(ValueError, match="damaged or truncated"):
+        stochact.load_policy(path)
+
+
+def test_unknown_method_is_reported(saved):
+    _, path = saved
+    config = json.loads((path / "policy.json").read_text())
+    config["method"] = "diffusion"
+    (path / "policy.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match="unknown method 'diffusion'"):
+        stochact.load_policy(path)
+
+
+def test_weights_of_another_architecture_are_reported(saved, tmp_path):
+    _, path = saved
+    other = stochact.make_policy("autoregressive", OBS, ACT, hidden_sizes=(32,)).save(tmp_path / "other")
+    (path / "model.safetensors").write_bytes((other / "model.safetensors").read_bytes())
+    with pytest.raises(ValueError, match="do not match the autoregressive architecture: shape of"):
+        stochact.load_policy(path)
+    independent = stochact.make_policy("independent", OBS, ACT).save(tmp_path / "independent")
+    (path / "model.safetensors").write_bytes((independent / "model.safetensors").read_bytes())
+    with pytest.raises(ValueError, match="missing"):
+        stochact.load_policy(path)
+
+
+def test_missing_and_garbled_checkpoints(tmp_path, saved):
+    with pytest.raises(FileNotFoundError, match="missing"):
+        stochact.load_policy(tmp_path / "nowhere")
+    _, path = saved
+    (path / "policy.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        stochact.load_policy(path)
+
+
+def test_wrong_observations_are_rejected(saved):
+    policy, _ = saved
+    with pytest.raises(ValueError, match=r"shape \(batch, 3\)"):
+        policy.sample(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="NaN"):
+        policy.sample(np.full((2, 3), np.nan, np.float32))
+    with pytest.raises(ValueError, match="must be an array"):
+        policy.sample({"x": np.zeros((1, 3))})
+
+
+def test_training_rejects_actions_outside_the_space(saved):
+    policy, _ = saved
+    demos = stochact.Demonstrations(np.zeros((4, 3), np.float32), np.array([[0, 1], [2, 2], [1, 3], [0, 0]]))
+    with pytest.raises(ValueError, match="value 3"):
+        stochact.train(policy, demos, steps=1, progress=False)
+
+
+def test_demonstrations_reject_mismatched_lengths():
+    with pytest.raises(ValueError, match="disagree on the number of samples"):
+        stochact.Demonstrations(np.zeros((4, 3)), np.zeros((5, 2)))
+
+
+def test_save_does_not_leave_partial_files_on_failure(saved, monkeypatch):
+    policy, path = saved
+    before = (path / "model.safetensors").read_bytes()
+    import safetensors.torch
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(safetensors.torch, "save_file", fail)
+    with pytest.raises(OSError, match="disk full"):
+        policy.save(path)
+    assert (path / "model.safetensors").read_bytes() == before
+    assert sorted(p.name for p in path.iterdir()) == ["model.safetensors", "policy.json"]
+
+
+def test_cpu_generator_drives_sampling_reproducibly(saved):
+    policy, _ = saved
+    obs = np.zeros((50, 3), np.float32)
+    first = policy.sample(obs, generator=torch.Generator().manual_seed(5))
+    second = policy.sample(obs, generator=torch.Generator().manual_seed(5))
+    third = policy.sample(obs, generator=torch.Generator().manual_seed(6))
+    np.testing.assert_array_equal(first, second)
+    assert not np.array_equal(first, third)
