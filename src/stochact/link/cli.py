@@ -1,0 +1,181 @@
+"""`stochact teleop`, `stochact car-sim` and `stochact drive`, registered on the main CLI by `register(app)`.
+
+User errors (unknown task or input, busy port, unreachable car, bad checkpoint) end in one line on
+stderr and exit status 1, never a traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import gymnasium
+import typer
+
+from stochact.link import LinkError, format_address
+from stochact.teleop import InputError
+
+# What a user can cause and fix; anything else is a bug and keeps its traceback.
+_USER_ERRORS = (LinkError, InputError, ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
+
+
+@contextlib.contextmanager
+def _one_line_errors():
+    try:
+        yield
+    except _USER_ERRORS as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:  # Ctrl-C is how a session ends; what was saved stays saved
+        typer.echo("stopped", err=True)
+
+
+def teleop(
+    task: str = typer.Argument(..., help="Task id, e.g. stochact/DriveStraight-v0 or stochact/Reach-v0."),
+    out: Path = typer.Option(..., "--out", help="HDF5 file to write (same layout as `stochact collect`)."),
+    input: str = typer.Option("gamepad", "--input", help="gamepad or keyboard (mappings: docs/teleop.md)."),
+    car: Optional[str] = typer.Option(None, "--car", help="HOST:PORT: drive this car over the UDP link (car tasks)."),
+    seed: int = typer.Option(0, help="Reset seed of the first episode; episode k uses seed + k."),
+    episodes: Optional[int] = typer.Option(None, help="Stop after this many saved episodes."),
+) -> None:
+    """Record your own demonstrations: a window shows the task, you drive it at 5 Hz."""
+    with _one_line_errors():
+        import stochact  # noqa: F401  (registers the tasks)
+        from stochact.data.hdf5 import DemoWriter
+        from stochact.teleop.inputs import make_input
+        from stochact.teleop.session import TeleopConfig, TeleopSession
+
+        config = TeleopConfig(seed=seed, realtime=car is None, max_episodes=episodes)
+        with contextlib.ExitStack() as stack:  # closes the file first, then the car (motors off), then input
+            source = make_input(input)  # before any file is touched: a bad device leaves nothing behind
+            stack.callback(source.close)
+            if car is not None:
+                from stochact.link.remote_env import RemoteCarEnv
+
+                env = RemoteCarEnv(car, task=task, render_mode="rgb_array")
+                stack.callback(env.close)
+                env.client.connect()  # fail now, naming the address, not when the first episode starts
+            else:
+                if task not in gymnasium.registry:
+                    known = ", ".join(k for k in gymnasium.registry if k.startswith("stochact/"))
+                    raise ValueError(f"unknown task {task!r}; known tasks: {known}")
+                env = gymnasium.make(task, render_mode="rgb_array")
+                stack.callback(env.close)
+            writer = stack.enter_context(DemoWriter(
+                out, task, {}, source="human", observation_space=env.observation_space,
+                action_space=env.action_space,
+            ))
+            session = TeleopSession(env, source, writer, config)
+            try:
+                session.run()
+            finally:
+                typer.echo(f"{session.recorder.saved} episode(s) saved to {out}")
+
+
+def car_sim(
+    task: str = typer.Option("stochact/DriveStraight-v0", help="Car task to simulate."),
+    listen: str = typer.Option("127.0.0.1:4210", help="HOST:PORT to listen on (loopback unless told otherwise)."),
+    seed: int = typer.Option(0, help="Seed of the first episode."),
+    time_scale: float = typer.Option(1.0, help="Simulated seconds per wall-clock second (1 = real time)."),
+    duration: Optional[float] = typer.Option(None, help="Stop after this many wall-clock seconds."),
+    window: bool = typer.Option(False, help="Show the car from above, for the person teleoperating it."),
+) -> None:
+    """Run the simulated car behind the UDP protocol (docs/car-protocol.md), in real time."""
+    with _one_line_errors():
+        from stochact.link.car_server import CarSimConfig, CarSimServer
+
+        config = CarSimConfig(task=task, listen=listen, seed=seed, time_scale=time_scale, render=window)
+        with CarSimServer(config) as server, contextlib.ExitStack() as stack:
+            show = stack.enter_context(_CarWindow(task)) if window else None
+            typer.echo(f"car-sim: {task} on {format_address(server.address)} (Ctrl-C to stop)")
+            sys.stdout.flush()
+            try:
+                server.start()
+                end = None if duration is None else time.monotonic() + duration
+                reported = 0
+                while server.running and (end is None or time.monotonic() < end):
+                    if show is None:
+                        time.sleep(0.05)
+                    elif not show(server.frame()):
+                        break
+                    for episode in server.episodes[reported:]:
+                        outcome = "success" if episode.success else episode.failure or "time up"
+                        typer.echo(f"episode {reported + 1}: {outcome} after {episode.steps} steps")
+                        reported += 1
+            finally:
+                counters = " ".join(f"{k}={v}" for k, v in server.counters.items())
+                typer.echo(f"counters: {counters}")
+
+
+class _CarWindow:
+    """A pygame window showing the simulated car; calling it draws a frame (False once closed)."""
+
+    def __init__(self, task: str):
+        self.task = task
+
+    def __enter__(self):
+        import pygame
+
+        self.pygame = pygame
+        pygame.display.init()
+        self.screen = None
+        self.clock = pygame.time.Clock()
+        return self
+
+    def __call__(self, frame) -> bool:
+        pygame = self.pygame
+        if any(event.type == pygame.QUIT for event in pygame.event.get()):
+            return False
+        height, width = frame.shape[:2]
+        scale = min(1200 / width, 640 / height)
+        size = (int(width * scale), int(height * scale))
+        if self.screen is None:
+            self.screen = pygame.display.set_mode(size)
+            pygame.display.set_caption(f"stochact car-sim: {self.task}")
+        picture = pygame.surfarray.make_surface(frame.swapaxes(0, 1).copy())  # (H, W, 3) -> (W, H, 3)
+        self.screen.blit(pygame.transform.smoothscale(picture, size), (0, 0))
+        pygame.display.flip()
+        self.clock.tick(20)
+        return True
+
+    def __exit__(self, *exc_info) -> None:
+        self.pygame.display.quit()
+
+
+def drive_command(
+    checkpoint: Path = typer.Argument(..., help="Checkpoint folder written by `stochact train`."),
+    car: str = typer.Option(..., "--car", help="HOST:PORT of the car (or of `stochact car-sim`)."),
+    steps: Optional[int] = typer.Option(None, help="Control steps to run (default: until Ctrl-C)."),
+    task: str = typer.Option("stochact/DriveStraight-v0", help="Car task whose spaces and rate the car uses."),
+    time_scale: float = typer.Option(1.0, help="Match a car-sim run faster than real time."),
+) -> None:
+    """Drive a car with a trained policy at 5 Hz over the UDP link."""
+    with _one_line_errors():
+        import stochact
+        from stochact.link.drive import drive
+        from stochact.link.remote_env import RemoteCarEnv
+
+        policy = stochact.load_policy(checkpoint)
+        env = RemoteCarEnv(car, task=task, time_scale=time_scale)
+        def progress(step: int, obs, action) -> None:
+            if step % 25 == 0:  # every 5 s at 5 Hz
+                bits = "".join(str(int(b)) for b in obs)
+                typer.echo(f"step {step}: sensors {bits}  PWM {action[0]:.2f} {action[1]:.2f}")
+
+        try:
+            report = drive(policy, env, steps, on_step=progress)
+        finally:
+            env.close()
+        link = " ".join(f"{k}={v}" for k, v in report.link.items())
+        typer.echo(f"drove {report.steps} steps; watchdog stops {report.watchdog_stops}; link {link}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add `teleop`, `car-sim` and `drive` to the main `stochact` app."""
+    app.command("teleop")(teleop)
+    app.command("car-sim")(car_sim)
+    app.command("drive")(drive_command)
+

@@ -1,0 +1,109 @@
+"""The link end to end on loopback: the simulated car, its firmware, the client, and injected faults."""
+
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+import stochact
+from stochact.link import LinkError, format_address
+from stochact.link.car_server import CarSimConfig, CarSimServer
+from stochact.link.client import CarClient
+from stochact.link.faults import FaultConfig, FaultProxy
+
+
+def drive_with_expert(server: CarSimServer, client: CarClient, timeout: float) -> None:
+    """The person watching the car (the task's demonstrator, reading the simulator) drives over the link."""
+    expert = stochact.make_expert(server.env, seed=3)
+    expert.reset()
+    period = server.step_s / server.config.time_scale  # the task's 5 Hz, in wall-clock time
+    deadline = time.monotonic() + timeout
+    while not server.episodes and time.monotonic() < deadline:
+        with server.lock:
+            left, right = expert.act()
+        client.send(float(left), float(right))
+        client.poll()
+        time.sleep(period)
+
+
+def test_scripted_driver_completes_drive_straight_through_faults():
+    config = CarSimConfig(listen="127.0.0.1:0", time_scale=4.0, seed=0)
+    faults = FaultConfig(loss=0.3, reorder=0.2, duplicate=0.15, garbage=0.15)
+    with CarSimServer(config) as server, FaultProxy(format_address(server.address), config=faults, seed=1) as proxy:
+        server.start(), proxy.start()
+        with CarClient(format_address(proxy.address)) as client:
+            client.connect()
+            drive_with_expert(server, client, timeout=20.0)
+            car, link = server.counters, proxy.counters
+            driver = client.counters
+    assert server.episodes, f"no episode finished; car counters {car}"
+    episode = server.episodes[0]
+    assert episode.success, f"episode failed ({episode.failure}) after {episode.steps} steps; car {car}"
+    # The proxy did what it was asked, and the car saw and dropped each kind of damage.
+    sent = link["to_car/in"]
+    assert 0.2 < link["to_car/lost"] / sent < 0.4, link
+    assert link["to_car/reordered"] > 0 and link["to_car/duplicated"] > 0 and link["to_car/garbage"] > 0
+    assert car["duplicate"] > 0 and car["stale"] > 0
+    assert car["checksum"] + car["malformed"] + car["oversized"] == link["to_car/garbage"]
+    assert car["accepted"] < sent * 0.8
+    # The driver's side filters the car's damaged replies the same way.
+    assert driver["accepted"] > 0 and driver["checksum"] + driver["malformed"] + driver["oversized"] > 0
+
+
+def test_motors_stop_within_half_a_second_of_the_driver_dying():
+    with CarSimServer(CarSimConfig(listen="127.0.0.1:0")) as server:
+        server.start()
+        driver = textwrap.dedent(f"""
+            import time
+            from stochact.link.client import CarClient
+            client = CarClient("{format_address(server.address)}")
+            while True:
+                client.send(0.6, 0.6)
+                time.sleep(0.2)  # 5 Hz, as in the paper
+        """)
+        proc = subprocess.Popen([sys.executable, "-c", driver])
+        try:
+            deadline = time.monotonic() + 20
+            while server.duties == (0, 0) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert server.duties != (0, 0), "driver never reached the car"
+            time.sleep(0.3)
+        finally:
+            proc.kill()
+            killed_at = time.monotonic()
+            proc.wait()
+        while server.duties != (0, 0) and time.monotonic() < killed_at + 2:
+            time.sleep(0.005)
+        assert server.duties == (0, 0)
+        assert server.left.stopped_at - killed_at <= 0.5
+        assert server.counters["watchdog_stops"] >= 1  # the watchdog, not a stop command, stopped it
+
+
+def test_busy_port_is_a_link_error():
+    with CarSimServer(CarSimConfig(listen="127.0.0.1:0")) as server:
+        with pytest.raises(LinkError, match=f"cannot listen on 127.0.0.1:{server.address[1]}"):
+            CarSimServer(CarSimConfig(listen=format_address(server.address)))
+
+
+def test_unreachable_car_is_a_link_error():
+    with CarSimServer(CarSimConfig(listen="127.0.0.1:0")) as server:
+        port = server.address[1]  # a port that was free a moment ago, and is closed now
+    with CarClient(f"127.0.0.1:{port}") as client, pytest.raises(LinkError, match="unreachable"):
+        client.connect(timeout=0.3)
+
+
+def test_silent_car_is_a_link_error():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        with CarClient(format_address(silent.getsockname())) as client:
+            with pytest.raises(LinkError, match="no reply within 0.2 s"):
+                client.connect(timeout=0.2)
+        assert silent.recv(64)  # the stop commands did go out
+
+
+def test_unknown_car_task():
+    with pytest.raises(LinkError, match="stochact/DriveStraight-v0"):
+        CarSimConfig(task="stochact/Reach-v0")
