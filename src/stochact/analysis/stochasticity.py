@@ -1,0 +1,479 @@
+"""The paper's first question, for any dataset: are the demonstrations stochastic given the observation,
+and do the action dimensions depend on each other given the observation (the independence assumption)?
+
+Method (every constant is a field of `AnalysisConfig`):
+
+1. Actions are discretised: categorical dimensions keep their categories; continuous dimensions are cut into
+   `bins` equal-width bins over the data's range.
+2. Observations are flattened into features: images are block-averaged down to `image_size` x `image_size`
+   pixels per channel, every feature is standardised (constant features dropped).
+3. Neighbourhoods of similar observations: if every feature takes at most `exact_max_levels` values (binary
+   sensor bits, grid positions) and at least `min_coverage` of the samples share their observation with
+   another sample, a neighbourhood is a set of samples with *identical* observations (singletons are left
+   out). Otherwise each of up to `max_centres` samples (chosen at random) and its `k` nearest neighbours
+   (Euclidean, standardised features) form a neighbourhood; given `episode_index`, the neighbours are
+   taken from *other* demonstrations only, because a demonstration's adjacent time steps are near in
+   observation space but are different states, and the question is whether demonstrations differ in
+   the same state.
+4. Within each neighbourhood the plug-in entropy of the joint action, of each dimension, and the mutual
+   information of each pair are computed and averaged (exact groups weighted by size): H(a|o), H(a_i|o),
+   I(a_i; a_j | o), and the total correlation TC = sum_i H(a_i|o) - H(a|o), which also sees dependence
+   that no pair shows (e.g. a_3 = a_1 XOR a_2).
+5. Bias: plug-in MI is positive even for independent dimensions in small neighbourhoods. The null is
+   estimated by permuting each dimension's values independently *within* every neighbourhood (keeping
+   the conditional marginals, breaking only the dependence) `shuffles` times. Dependence counts as
+   present when the observed value exceeds the null mean by more than `mi_threshold` nats and its
+   permutation p-value is at most `alpha`.
+6. Stochastic given the observation means: demonstrations in the same state still differ. Per dimension
+   (and for the joint action when every dimension is categorical) a "same-state disagreement" in [0, 1]:
+   categorical, the probability that two same-state samples differ; continuous, the same-state variance
+   as a fraction of the dimension's variance. Exact groups estimate them directly (unbiased Gini impurity
+   1 - sum_c n_c (n_c - 1) / (n (n - 1)); within-group variance, ddof=1). kNN neighbours' observations
+   differ, so a deterministic policy's action also changes across a neighbourhood; the disagreement
+   of the r-th nearest neighbours (r = 1..k) is therefore regressed on their mean distance and extrapolated
+   to distance 0 (a variogram's nugget): a piecewise-constant policy disagrees in proportion to the distance
+   d, a smooth one in squared action difference proportional to d^2, both with intercept 0, while a
+   stochastic one disagrees already at distance 0. The data is stochastic when the largest
+   disagreement exceeds `disagreement_threshold`. Measured on 3-D Gaussian observations with two
+   decision boundaries (N = 1500 and 5000, k = 10): deterministic 0.000; 5% label noise (true 0.095)
+   0.088 and 0.106.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from stochact.data.demonstrations import Demonstrations
+from stochact.spaces import ActionSpec
+
+
+@dataclass(frozen=True)
+class AnalysisConfig:
+    """How neighbourhoods are formed and what counts as stochastic or dependent (see the module docstring)."""
+
+    k: int = 10
+    """Nearest neighbours per centre (continuous observations); a neighbourhood has k + 1 samples. Small k
+    keeps neighbours close (less smoothing over observations), large k lowers the estimators' variance."""
+    bins: int = 8
+    """Equal-width bins per continuous action dimension."""
+    image_size: int = 8
+    """Images are block-averaged to image_size x image_size before distances are taken."""
+    exact_max_levels: int = 10
+    """Observations whose features each take at most this many values are grouped by exact match."""
+    min_coverage: float = 0.5
+    """Exact matching is used only if this fraction of samples shares its observation with another."""
+    max_centres: int = 2000
+    """Cap on kNN neighbourhoods (random centres), bounding the cost on large datasets."""
+    shuffles: int = 49
+    """Within-neighbourhood permutations for the null distribution (p-values down to 1/(shuffles+1))."""
+    disagreement_threshold: float = 0.01
+    """Same-state disagreement above which the data counts as stochastic. It is an average over states, so
+    a demonstrator that is 50/50 at one state in twenty and deterministic elsewhere reads 0.025."""
+    mi_threshold: float = 0.01
+    """Excess (over the shuffle null) conditional MI / total correlation in nats that counts as dependence."""
+    alpha: float = 0.05
+    """Significance level of the permutation test."""
+    seed: int = 0
+    """Seeds the centre choice and the permutations."""
+
+    def __post_init__(self):
+        for name in ("k", "bins", "image_size", "exact_max_levels", "max_centres", "shuffles"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"AnalysisConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.alpha < 1 or not 0 <= self.min_coverage <= 1:
+            raise ValueError(f"AnalysisConfig needs 0 < alpha < 1 and 0 <= min_coverage <= 1, got {self.alpha}, {self.min_coverage}")
+        if 1 / (self.shuffles + 1) > self.alpha:
+            raise ValueError(
+                f"AnalysisConfig.shuffles={self.shuffles} can never give p <= alpha={self.alpha}; "
+                f"use shuffles >= {math.ceil(1 / self.alpha) - 1}"
+            )
+
+
+@dataclass
+class DependenceTest:
+    """An observed dependence statistic against its within-neighbourhood shuffle null."""
+
+    value: float
+    null_mean: float
+    p_value: float
+    dependent: bool
+
+    @property
+    def excess(self) -> float:
+        return self.value - self.null_mean
+
+
+@dataclass
+class PairDependence:
+    i: int
+    j: int
+    mi: DependenceTest
+    """I(a_i; a_j | o) in nats."""
+
+
+@dataclass
+class StochasticityReport:
+    """The numbers behind the verdict; `to_json` writes them."""
+
+    samples: int
+    action_dims: int
+    neighbourhood_rule: str
+    neighbourhoods: int
+    coverage: float
+    """Fraction of samples inside some neighbourhood of >= 2 samples."""
+    action_entropy: float
+    """H(a), nats, of the discretised joint action over the whole dataset."""
+    conditional_entropy: float
+    """H(a|o), nats, averaged over neighbourhoods (plug-in; descriptive, see `disagreement` for the verdict)."""
+    disagreement: float
+    """The largest same-state disagreement (module docstring, step 6), 0 = deterministic."""
+    dim_disagreement: list[float]
+    dim_conditional_entropy: list[float]
+    pairs: list[PairDependence]
+    total_correlation: DependenceTest | None
+    stochastic: bool
+    independence_violated: bool | None
+    """None with a single action dimension."""
+    verdict: str
+    figures: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_json(self, path: str | os.PathLike | None = None) -> str:
+        text = json.dumps(self.to_dict(), indent=2)
+        if path is not None:
+            Path(path).write_text(text + "\n")
+        return text
+
+
+def analyze(
+    demos: Demonstrations,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    action_space: spaces.Space | None = None,
+    action_names: list[str] | None = None,
+    episode_index: np.ndarray | None = None,
+    config: AnalysisConfig = AnalysisConfig(),
+) -> StochasticityReport:
+    """Measure stochasticity and conditional dependence in `demos` (module docstring: the method).
+
+    `action_space` says which dimensions are categorical (default: integer dtype = categorical);
+    `episode_index` (N,) which demonstration each sample came from (`DatasetInfo.episode_index()`). With
+    `out_dir`, writes one marginal histogram PNG per action dimension and `stochasticity.json` there.
+    """
+    actions = np.asarray(demos.actions)
+    if actions.ndim == 1:
+        actions = actions[:, None]
+    codes, sizes = discretise_actions(actions, action_space, config.bins)  # (N, D) ints, (D,) category counts
+    features = observation_features(demos.observations, config.image_size)  # (N, F)
+    rng = np.random.default_rng(config.seed)
+    if episode_index is not None and len(episode_index) != len(actions):
+        raise ValueError(f"episode_index has {len(episode_index)} entries for {len(actions)} samples")
+    groups, members, weights, rule, coverage, distances = neighbourhoods(features, config, rng, episode_index)
+
+    dims = codes.shape[1]
+    joint = _joint_codes(codes, sizes)
+    h_joint = _weighted(_entropies(groups, joint[members]), weights)
+    h_dims = [_weighted(_entropies(groups, codes[members, d]), weights) for d in range(dims)]
+    pairs: list[PairDependence] = []
+    total_corr = None
+    if dims > 1:
+        total_corr = _total_correlation_test(groups, codes[members], sizes, weights, config, rng)
+        for i in range(dims):
+            for j in range(i + 1, dims):
+                pairs.append(PairDependence(i, j, _pair_test(groups, codes[members][:, [i, j]], sizes[[i, j]], weights, config, rng)))
+    categorical = _categorical_mask(actions, action_space)
+    dim_disagreement = [
+        _disagreement(groups, codes[members, d] if categorical[d] else actions[members, d], weights, distances,
+                      categorical[d])
+        for d in range(dims)
+    ]
+    disagreement = max(dim_disagreement)
+    if categorical.all():
+        disagreement = max(disagreement, _disagreement(groups, joint[members], weights, distances, True))
+    stochastic = disagreement > config.disagreement_threshold
+    # Deterministic given o means conditionally independent by definition; MI measured across neighbouring
+    # observations is then the neighbourhood's smoothing, not a property of the demonstrator.
+    dependent = dims > 1 and bool(total_corr.dependent or any(p.mi.dependent for p in pairs))
+    violated = None if dims == 1 else bool(stochastic and dependent)
+    report = StochasticityReport(
+        samples=len(actions),
+        action_dims=dims,
+        neighbourhood_rule=rule,
+        neighbourhoods=int(groups.max()) + 1 if len(groups) else 0,
+        coverage=coverage,
+        action_entropy=float(_entropies(np.zeros(len(joint), np.int64), joint)[0]),
+        conditional_entropy=h_joint,
+        disagreement=disagreement,
+        dim_disagreement=dim_disagreement,
+        dim_conditional_entropy=h_dims,
+        pairs=pairs,
+        total_correlation=total_corr,
+        stochastic=bool(stochastic),
+        independence_violated=violated,
+        verdict="",
+    )
+    report.verdict = _verdict(report, action_names)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        report.figures = plot_marginals(actions, action_space, out_dir, action_names)
+        report.to_json(out_dir / "stochasticity.json")
+    return report
+
+
+# ------------------------------------------------------------------------------------------ features
+def discretise_actions(
+    actions: np.ndarray, action_space: spaces.Space | None, bins: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, D) actions -> (N, D) category codes and (D,) the number of codes per dimension."""
+    categorical = _categorical_mask(actions, action_space)
+    if len(categorical) != actions.shape[1]:
+        raise ValueError(f"actions have {actions.shape[1]} dims but the action space {action_space} has {len(categorical)}")
+    codes = np.empty(actions.shape, dtype=np.int64)
+    sizes = np.empty(actions.shape[1], dtype=np.int64)
+    for d in range(actions.shape[1]):
+        column = actions[:, d]
+        if categorical[d]:
+            _, codes[:, d] = np.unique(column, return_inverse=True)  # categories present in the data
+            sizes[d] = codes[:, d].max() + 1
+        else:
+            low, high = float(column.min()), float(column.max())
+            width = (high - low) / bins if high > low else 1.0
+            codes[:, d] = np.clip(((column - low) / width).astype(np.int64), 0, bins - 1)
+            sizes[d] = bins
+    return codes, sizes
+
+
+def observation_features(observations: np.ndarray | dict[str, np.ndarray], image_size: int) -> np.ndarray:
+    """(N, F) float features: vectors flattened, images (N, H, W, C) block-averaged to image_size^2 x C."""
+    parts = observations.values() if isinstance(observations, dict) else [observations]
+    columns = []
+    for value in parts:
+        value = np.asarray(value)
+        if value.ndim == 4:  # (N, H, W, C) image
+            n, h, w, c = value.shape
+            fh, fw = max(1, h // image_size), max(1, w // image_size)
+            cropped = value[:, : fh * (h // fh), : fw * (w // fw)].astype(np.float32)
+            value = cropped.reshape(n, h // fh, fh, w // fw, fw, c).mean(axis=(2, 4))
+        columns.append(value.reshape(len(value), -1).astype(np.float64))
+    return np.concatenate(columns, axis=1)
+
+
+def neighbourhoods(
+    features: np.ndarray, config: AnalysisConfig, rng: np.random.Generator, episode_index: np.ndarray | None = None
+):
+    """(group id, member index, group weights, rule description, coverage, distances); members sorted by
+    group. `distances` (kNN only, else None) is each member's distance to its group's centre, the first member."""
+    n = len(features)
+    levels = [len(np.unique(features[:, f])) for f in range(features.shape[1])]
+    if all(level <= config.exact_max_levels for level in levels):
+        _, inverse, counts = np.unique(features, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        coverage = float((counts[inverse] >= 2).mean())
+        if coverage >= config.min_coverage:
+            keep = np.flatnonzero(counts >= 2)
+            relabel = np.full(len(counts), -1)
+            relabel[keep] = np.arange(len(keep))
+            members = np.flatnonzero(relabel[inverse] >= 0)
+            groups = relabel[inverse[members]]
+            order = np.argsort(groups, kind="stable")
+            rule = f"exact match of observations ({len(keep)} distinct observations seen at least twice)"
+            return groups[order], members[order], counts[keep].astype(np.float64), rule, coverage, None
+    std = features.std(axis=0)
+    scaled = (features[:, std > 0] - features[:, std > 0].mean(axis=0)) / std[std > 0]
+    k = min(config.k, n - 1)
+    if k < 1:
+        raise ValueError(f"need at least 2 samples to form neighbourhoods, got {n}")
+    centres = np.sort(rng.choice(n, size=min(n, config.max_centres), replace=False))
+    neighbours = np.empty((len(centres), k + 1), dtype=np.int64)
+    distances = np.empty((len(centres), k + 1))
+    for start in range(0, len(centres), 256):  # chunks of the (C, N) distance matrix
+        rows = centres[start : start + 256]
+        chunk = scaled[rows]
+        dist = np.maximum((chunk**2).sum(1)[:, None] - 2 * chunk @ scaled.T + (scaled**2).sum(1)[None], 0.0)
+        if episode_index is not None:  # neighbours come from other demonstrations
+            dist[episode_index[rows][:, None] == episode_index[None, :]] = np.inf
+        dist[np.arange(len(rows)), rows] = -1.0  # the centre itself comes first
+        nearest = np.argpartition(dist, k, axis=1)[:, : k + 1]
+        nearest = np.take_along_axis(nearest, np.argsort(np.take_along_axis(dist, nearest, 1), axis=1), 1)
+        neighbours[start : start + 256] = nearest
+        distances[start : start + 256] = np.sqrt(np.maximum(np.take_along_axis(dist, nearest, 1), 0.0))
+    groups = np.repeat(np.arange(len(centres)), k + 1)
+    rule = f"{k} nearest neighbours in standardised observation space ({len(centres)} centres)"
+    return groups, neighbours.reshape(-1), np.ones(len(centres)), rule, 1.0, distances
+
+
+# ------------------------------------------------------------------------------------------ estimators
+def _joint_codes(codes: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    joint = np.zeros(len(codes), dtype=np.int64)
+    for d in range(codes.shape[1]):
+        joint = joint * sizes[d] + codes[:, d]
+    return joint
+
+
+def _entropies(groups: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Plug-in entropy (nats) of `values` within each group; (G,)."""
+    _, values = np.unique(values, return_inverse=True)
+    num_groups = int(groups.max()) + 1 if len(groups) else 0
+    counts = np.zeros((num_groups, int(values.max()) + 1 if len(values) else 1))
+    np.add.at(counts, (groups, values.reshape(-1)), 1)
+    p = counts / counts.sum(axis=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return -np.where(p > 0, p * np.log(p), 0.0).sum(axis=1)
+
+
+def _disagreement(groups, values, weights, distances, categorical: bool) -> float:
+    """Same-state disagreement of one dimension (or the joint code); module docstring, step 6."""
+    values = np.asarray(values, dtype=np.float64)
+    if distances is None:  # exact groups
+        num_groups = int(groups.max()) + 1
+        n = np.bincount(groups, minlength=num_groups).astype(np.float64)
+        if categorical:
+            _, codes = np.unique(values, return_inverse=True)
+            counts = np.zeros((num_groups, int(codes.max()) + 1))
+            np.add.at(counts, (groups, codes.reshape(-1)), 1)
+            return _weighted(1 - (counts * (counts - 1)).sum(axis=1) / (n * (n - 1)), weights)
+        total = values.var()
+        if total == 0:
+            return 0.0
+        mean = np.bincount(groups, values, num_groups) / n
+        within = np.bincount(groups, (values - mean[groups]) ** 2, num_groups) / (n - 1)
+        return float(np.clip(_weighted(within, weights) / total, 0.0, 1.0))
+    values = values.reshape(distances.shape)  # (C, k + 1), centre first
+    dist = distances[:, 1:].reshape(-1)
+    if categorical:
+        target, regressor = (values[:, 1:] != values[:, :1]).reshape(-1).astype(np.float64), dist
+    else:
+        total = values.var()
+        if total == 0:
+            return 0.0
+        target, regressor = 0.5 * ((values[:, 1:] - values[:, :1]) ** 2).reshape(-1) / total, dist**2
+    # One point per neighbour rank (mean disagreement vs mean distance of the r-th neighbours): pooling the
+    # pairs instead confounds distance with density (far neighbours live in sparse regions, away from the
+    # decision boundaries of a dense region).
+    ranks = distances.shape[1] - 1
+    target, regressor = target.reshape(-1, ranks).mean(axis=0), regressor.reshape(-1, ranks).mean(axis=0)
+    if ranks == 1:
+        return float(np.clip(target[0], 0.0, 1.0))
+    design = np.stack([np.ones_like(regressor), regressor], axis=1)
+    (intercept, _), *_ = np.linalg.lstsq(design, target, rcond=None)
+    return float(np.clip(intercept, 0.0, 1.0))
+
+
+def _categorical_mask(actions: np.ndarray, action_space: spaces.Space | None) -> np.ndarray:
+    if action_space is not None:
+        return ActionSpec(action_space).categorical_mask
+    return np.array([np.issubdtype(actions.dtype, np.integer) or actions.dtype == np.bool_] * actions.shape[1])
+
+
+def _weighted(values: np.ndarray, weights: np.ndarray) -> float:
+    return float((values * weights).sum() / weights.sum()) if len(values) else 0.0
+
+
+def _shuffle_within(groups: np.ndarray, values: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Permute `values` within each group (`groups` sorted): a lexsort on (random key, group)."""
+    return values[np.lexsort((rng.random(len(values)), groups))]
+
+
+def _pair_test(groups, codes, sizes, weights, config, rng) -> DependenceTest:
+    def mi(a, b):
+        return _entropies(groups, a) + _entropies(groups, b) - _entropies(groups, a * sizes[1] + b)
+
+    observed = _weighted(mi(codes[:, 0], codes[:, 1]), weights)
+    null = [_weighted(mi(codes[:, 0], _shuffle_within(groups, codes[:, 1], rng)), weights) for _ in range(config.shuffles)]
+    return _test(observed, np.array(null), config)
+
+
+def _total_correlation_test(groups, codes, sizes, weights, config, rng) -> DependenceTest:
+    dims = range(codes.shape[1])
+    marginal_sum = _weighted(sum(_entropies(groups, codes[:, d]) for d in dims), weights)
+
+    def tc(matrix):
+        return marginal_sum - _weighted(_entropies(groups, _joint_codes(matrix, sizes)), weights)
+
+    null = []
+    for _ in range(config.shuffles):
+        shuffled = np.stack([_shuffle_within(groups, codes[:, d], rng) for d in dims], axis=1)
+        null.append(tc(shuffled))
+    return _test(tc(codes), np.array(null), config)
+
+
+def _test(observed: float, null: np.ndarray, config: AnalysisConfig) -> DependenceTest:
+    p_value = float((1 + (null >= observed - 1e-12).sum()) / (len(null) + 1))
+    dependent = observed - null.mean() > config.mi_threshold and p_value <= config.alpha
+    return DependenceTest(float(observed), float(null.mean()), p_value, bool(dependent))
+
+
+# ------------------------------------------------------------------------------------------ report
+def _verdict(report: StochasticityReport, names: list[str] | None) -> str:
+    def name(d: int) -> str:
+        return names[d] if names is not None else f"a{d}"
+
+    h, h_all = report.conditional_entropy, report.action_entropy
+    lines = [
+        f"stochastic given the observation: {'yes' if report.stochastic else 'no'} "
+        f"(same-state disagreement={report.disagreement:.3f}, H(a|o)={h:.3f} nats of H(a)={h_all:.3f})",
+    ]
+    if report.independence_violated is None:
+        lines.append("independence: not applicable (one action dimension)")
+    else:
+        tc = report.total_correlation
+        state = "violated" if report.independence_violated else "holds"
+        if not report.stochastic:
+            state = "holds (the actions are deterministic given the observation)"
+        lines.append(
+            f"independence: {state} (total correlation={tc.value:.3f} nats, shuffle null {tc.null_mean:.3f}, p={tc.p_value:.2f})"
+        )
+        for pair in sorted(report.pairs, key=lambda p: -p.mi.excess):
+            if pair.mi.dependent and report.independence_violated:
+                lines.append(
+                    f"  {name(pair.i)}-{name(pair.j)}: MI={pair.mi.value:.3f} nats (null {pair.mi.null_mean:.3f}, p={pair.mi.p_value:.2f})"
+                )
+        if report.independence_violated and not any(pair.mi.dependent for pair in report.pairs):
+            lines.append("  no single pair is dependent: the dependence involves three or more dimensions jointly")
+    lines.append(f"neighbourhoods: {report.neighbourhood_rule}; {report.samples} samples, coverage {report.coverage:.0%}")
+    return "\n".join(lines)
+
+
+def plot_marginals(
+    actions: np.ndarray,
+    action_space: spaces.Space | None,
+    out_dir: Path,
+    names: list[str] | None = None,
+) -> list[str]:
+    """One histogram PNG per action dimension (the paper's PWM histograms); returns the file paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    categorical = _categorical_mask(actions, action_space)
+    paths = []
+    for d in range(actions.shape[1]):
+        label = names[d] if names is not None else f"action dimension {d}"
+        fig, ax = plt.subplots(figsize=(4, 3), dpi=100)
+        column = actions[:, d]
+        if categorical[d]:
+            values, counts = np.unique(column, return_counts=True)
+            ax.bar([str(int(v)) for v in values], counts / len(column), color="tab:blue")
+        else:
+            ax.hist(column, bins=30, weights=np.full(len(column), 1 / len(column)), color="tab:blue")
+        ax.set_xlabel(label)
+        ax.set_ylabel("fraction of samples")
+        ax.set_title(f"{label} (N={len(column)})")
+        fig.tight_layout()
+        path = out_dir / f"marginal_{d}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(str(path))
+    return paths

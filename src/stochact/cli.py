@@ -1,0 +1,223 @@
+"""The `stochact` command: collect demonstrations, train a method, evaluate it, analyse a dataset.
+
+    stochact collect stochact/PushPen-v0 --episodes 15 --out runs/pushpen.hdf5
+    stochact train runs/pushpen.hdf5 --method autoregressive --out runs/pushpen-ar
+    stochact eval runs/pushpen-ar --episodes 50
+    stochact analyze runs/pushpen.hdf5 --out runs/pushpen-analysis
+
+User errors (unknown task or method, missing or corrupt dataset, checkpoint that does not fit the task,
+unwritable output) end in one line `error: ...` on stderr and exit status 1, never a traceback; anything
+else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import importlib.util
+import json
+from pathlib import Path
+from typing import Any, Iterator, Optional
+
+import gymnasium
+import typer
+
+import stochact
+
+app = typer.Typer(
+    name="stochact",
+    help="Imitation learning from stochastic demonstrations: collect, train, evaluate, analyse.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+TASK_FILE = "task.json"
+"""Written by `train` beside the checkpoint: the dataset's env_args, so `eval` knows the task."""
+EVAL_FILE = "eval.json"
+METRICS_FILE = "metrics.jsonl"
+
+_USER_ERRORS = (ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
+
+
+@contextlib.contextmanager
+def _one_line_errors() -> Iterator[None]:
+    try:
+        yield
+    except _USER_ERRORS as err:
+        message = str(err).splitlines()[0] if str(err) else type(err).__name__
+        typer.echo(f"error: {message}", err=True)
+        raise typer.Exit(1) from None
+
+
+def _json_object(text: str, option: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{option} must be a JSON object, got {text!r} ({err})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{option} must be a JSON object, got {text!r}")
+    return value
+
+
+def _writable_dir(path: Path) -> Path:
+    """Create `path` (a folder) or raise OSError saying why it cannot be written."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".stochact-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise OSError(f"cannot write to output folder {path}: {err.strerror or err}") from None
+    return path
+
+
+@app.command()
+def collect(
+    task: str = typer.Argument(..., help="Gymnasium id of the task, e.g. stochact/Reach-v0 (or module:EnvId)."),
+    episodes: int = typer.Option(..., "--episodes", "-n", min=1, help="Episodes to record."),
+    out: Path = typer.Option(..., "--out", "-o", help="Dataset file to write (.hdf5); overwritten."),
+    seed: int = typer.Option(0, help="Episode i is reset with seed + i."),
+    env_kwargs: str = typer.Option("{}", help='JSON keyword arguments for gymnasium.make, e.g. \'{"obs_mode": "state"}\'.'),
+    require_success: bool = typer.Option(False, help="Skip failed demonstrations until N succeed."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Record the task's scripted demonstrator into a robomimic-layout HDF5 dataset."""
+    from stochact.data.collect import collect as run_collect
+
+    with _one_line_errors():
+        kwargs = _json_object(env_kwargs, "--env-kwargs")
+        _writable_dir(out.parent)
+        try:
+            summary = run_collect(
+                task, episodes, seed, out, env_kwargs=kwargs, progress=progress, require_success=require_success
+            )
+        except KeyboardInterrupt:
+            from stochact.data.hdf5 import load_demonstrations
+
+            kept = len(load_demonstrations(out, use_env=False)[1].episodes) if out.exists() else 0
+            typer.echo(f"interrupted: {kept} finished episodes kept in {out}", err=True)
+            raise typer.Exit(130) from None
+    modes = ", ".join(f"{k} {v}" for k, v in sorted(summary.modes.items()))
+    typer.echo(
+        f"wrote {summary.episodes} episodes ({summary.samples} steps, {summary.successes} successful; modes: {modes}) to {out}"
+    )
+
+
+@app.command()
+def train(
+    dataset: Path = typer.Argument(..., help="Dataset file (robomimic-layout HDF5)."),
+    method: str = typer.Option(..., "--method", "-m", help="One of: " + ", ".join(stochact.methods())),
+    out: Path = typer.Option(..., "--out", "-o", help="Folder for the checkpoint, metrics and task."),
+    steps: int = typer.Option(2000, min=1, help="Gradient steps."),
+    seed: int = typer.Option(0, help="Seeds the weights and the batches."),
+    batch_size: int = typer.Option(64, min=1),
+    lr: float = typer.Option(1e-3, min=0.0),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Train one method on a dataset; writes the checkpoint, metrics.jsonl and task.json to --out."""
+    from stochact.data.hdf5 import load_demonstrations
+
+    with _one_line_errors():
+        if method not in stochact.methods():
+            raise ValueError(f"unknown method {method!r}; known methods: {', '.join(stochact.methods())}")
+        _writable_dir(out)
+        demos, info = load_demonstrations(dataset)
+        policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
+        history = stochact.train(
+            policy, demos, steps=steps, batch_size=batch_size, seed=seed, lr=lr, log_path=out / METRICS_FILE,
+            progress=progress,
+        )
+        policy.save(out)
+        task = {
+            "env_args": info.env_args,
+            "dataset": str(dataset.resolve()),
+            "episodes": len(info.episodes),
+            "samples": len(demos),
+            "method": method,
+            "steps": steps,
+            "seed": seed,
+        }
+        (out / TASK_FILE).write_text(json.dumps(task, indent=2) + "\n")
+    typer.echo(f"trained {method} for {steps} steps on {len(demos)} samples (final loss {history[-1]['loss']:.4f}); saved to {out}")
+
+
+def read_task(directory: Path) -> dict[str, Any]:
+    """The env_args `train` recorded beside a checkpoint."""
+    path = directory / TASK_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing; train the checkpoint with `stochact train` (it records the task)")
+    try:
+        task = json.loads(path.read_text())
+        env_args = task["env_args"]
+        if not env_args.get("env_name"):
+            raise KeyError("env_name")
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as err:
+        raise ValueError(f"{path} is damaged ({err}); retrain or fix its env_args") from None
+    return task
+
+
+@app.command("eval")
+def eval_command(
+    directory: Path = typer.Argument(..., help="Folder written by `stochact train`."),
+    episodes: int = typer.Option(50, "--episodes", "-n", min=1, help="Evaluation episodes."),
+    seed: int = typer.Option(0, help="Episode i is reset with seed + i."),
+    video: Optional[Path] = typer.Option(None, help="Write a GIF or MP4 of two rollouts here."),
+    num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel envs (default: one per CPU core)."),
+    fidelity: bool = typer.Option(True, help="Compare with the demonstrator's action distribution."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary."""
+    from stochact.evaluate import FidelityConfig, evaluate
+
+    with _one_line_errors():
+        task = read_task(directory)
+        policy = stochact.load_policy(directory)
+        env_args = task["env_args"]
+        result = evaluate(
+            policy,
+            env_args["env_name"],
+            env_args.get("env_kwargs") or {},
+            episodes,
+            seed=seed,
+            num_envs=num_envs,
+            video=video,
+            fidelity=FidelityConfig() if fidelity else None,
+            progress=progress,
+        )
+        result.to_json(directory / EVAL_FILE)
+    typer.echo(result.summary())
+    typer.echo(f"wrote {directory / EVAL_FILE}")
+
+
+@app.command()
+def analyze(
+    dataset: Path = typer.Argument(..., help="Dataset file (robomimic-layout HDF5)."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the histograms and stochasticity.json."),
+) -> None:
+    """Is the dataset stochastic given the observation, and are its action dimensions independent?"""
+    from stochact.analysis.stochasticity import analyze as run_analyze
+    from stochact.data.hdf5 import load_demonstrations
+
+    with _one_line_errors():
+        if out is not None:
+            _writable_dir(out)
+        demos, info = load_demonstrations(dataset)
+        report = run_analyze(demos, out, action_space=info.action_space, episode_index=info.episode_index())
+    typer.echo(report.verdict)
+    if report.figures:
+        typer.echo(f"histograms: {', '.join(report.figures)}")
+
+
+# Commands that live in other modules, each exposing `register(app)`: teleoperation and the car link
+# (issue 6) and the paper reproduction. A module not present in this install is skipped.
+PLUGINS = ("stochact.link.cli", "stochact.reproduce")
+
+
+def _register_plugins() -> None:
+    for name in PLUGINS:
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name).register(app)
+
+
+_register_plugins()

@@ -1,0 +1,510 @@
+"""Demonstrations in robomimic's HDF5 layout: written episode by episode, read from any robomimic-style tool.
+
+The schema (keys, shapes, dtypes, units, index order) is written down in docs/dataset-format.md.
+In short::
+
+    data/                      attrs: total (int), env_args (JSON {"env_name", "type", "env_kwargs"}),
+                                      observation_space / action_space (JSON, optional; stochact's own)
+    data/demo_<i>/             attrs: num_samples (T), seed, mode, success, source (each optional on read)
+    data/demo_<i>/obs/<key>    (T, ...) the observation *before* action t; uint8 images (T, H, W, C)
+    data/demo_<i>/actions      (T, action_dim)
+    data/demo_<i>/rewards      (T,)
+    data/demo_<i>/dones        (T,) 1 at the episode's last step
+    mask/<filter_key>          optional, names of demos in a subset (robomimic's filter keys)
+
+Crash safety: each episode is written to a temporary group outside `data/`, moved to `data/demo_<i>` once
+complete, and the file is flushed, so a run killed at any point leaves a readable file holding every
+finished episode, and `data/` holds only demos (robomimic's tools list every key there).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Mapping, Sequence
+
+import gymnasium
+import h5py
+import numpy as np
+from gymnasium import spaces
+
+import stochact
+from stochact.data.demonstrations import Demonstrations
+from stochact.spaces import ActionSpec, space_from_json, space_to_json
+
+GYM_ENV_TYPE = 2
+"""robomimic's EnvType.GYM_TYPE: the env is built with `gymnasium.make(env_name, **env_kwargs)`."""
+
+ARRAY_OBS_KEY = "observation"
+"""The `obs/` key under which a non-dict (Box) observation is stored; robomimic always expects a dict."""
+
+_DEMO_NAME = re.compile(r"^demo_(\d+)$")
+_PARTIAL_NAME = "/_partial_demo"
+_IMAGE_COMPRESSION = {"compression": "gzip", "compression_opts": 4}
+
+Source = Literal["scripted", "human"]
+
+
+# ----------------------------------------------------------------------------------------------- writer
+class DemoWriter:
+    """Appends episodes to a robomimic-layout HDF5 file, flushing each so an interrupted run keeps them.
+
+    Use as a context manager. `observation_space`/`action_space`, when given, are stored in the file (so it
+    can be trained on without the env) and every episode is checked against them. With `append=True` an
+    existing file is extended (its env_args must match); otherwise the file is created or overwritten.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        env_name: str,
+        env_kwargs: Mapping[str, Any] | None = None,
+        source: Source = "scripted",
+        *,
+        observation_space: spaces.Space | None = None,
+        action_space: spaces.Space | None = None,
+        append: bool = False,
+    ):
+        if source not in ("scripted", "human"):
+            raise ValueError(f"source must be 'scripted' or 'human', got {source!r}")
+        if not env_name:
+            raise ValueError("env_name must be a non-empty gymnasium id (e.g. 'stochact/Reach-v0')")
+        self.path = Path(path)
+        self.env_args = {"env_name": env_name, "type": GYM_ENV_TYPE, "env_kwargs": dict(env_kwargs or {})}
+        self.source = source
+        self.observation_space = observation_space
+        self.action_space = action_space
+        try:
+            env_args_json = json.dumps(self.env_args)
+        except TypeError as err:
+            raise ValueError(f"env_kwargs must be JSON-serialisable, got {env_kwargs!r}: {err}") from None
+        self._obs_layout: dict[str, tuple[tuple[int, ...], np.dtype]] | None = None  # key -> (shape, dtype)
+        self._array_obs: bool | None = None
+
+        if append and self.path.exists():
+            self._file = _open_hdf5(self.path, "r+")
+            data = self._file.require_group("data")
+            stored = json.loads(data.attrs.get("env_args", "{}"))
+            if stored.get("env_name") != env_name or stored.get("env_kwargs", {}) != self.env_args["env_kwargs"]:
+                self._file.close()
+                raise ValueError(
+                    f"cannot append to {self.path}: it holds env_args {stored}, not {self.env_args}"
+                )
+            if _PARTIAL_NAME in self._file:  # left by a killed writer
+                del self._file[_PARTIAL_NAME]
+            existing = _demo_names(data)
+            self.num_episodes = len(existing)
+            self._next_index = int(existing[-1][len("demo_"):]) + 1 if existing else 0
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                self._file = h5py.File(self.path, "w")
+            except OSError as err:
+                raise OSError(f"cannot write dataset {self.path}: {err}") from None
+            data = self._file.create_group("data")
+            data.attrs["env_args"] = env_args_json
+            self.num_episodes = 0
+            self._next_index = 0
+        self._data = data
+        data.attrs["stochact_version"] = stochact.__version__
+        if observation_space is not None:
+            data.attrs["observation_space"] = json.dumps(_compact(space_to_json(observation_space)))
+        if action_space is not None:
+            data.attrs["action_space"] = json.dumps(_compact(space_to_json(action_space)))
+        self._update_total()
+        self._file.flush()
+
+    # The data group's `total` is the number of samples over all demos, as in robomimic.
+    def _update_total(self) -> None:
+        self._data.attrs["total"] = int(sum(self._data[name].attrs["num_samples"] for name in _demo_names(self._data)))
+
+    def add_episode(
+        self,
+        observations: Sequence[Mapping[str, np.ndarray] | np.ndarray],
+        actions: np.ndarray | Sequence,
+        rewards: np.ndarray | Sequence[float],
+        *,
+        seed: int | None,
+        mode: str | None,
+        success: bool,
+    ) -> str:
+        """Write one episode and flush; returns its group name (`demo_<i>`).
+
+        `observations[t]` is the observation the action `actions[t]` was taken in (T of them; the final
+        observation after the last action is not stored). `rewards[t]` followed `actions[t]`.
+        """
+        if self._file is None or not self._file.id.valid:
+            raise ValueError(f"DemoWriter for {self.path} is closed")
+        actions = np.asarray(actions)
+        if actions.ndim == 1:
+            actions = actions[:, None]  # (T,) -> (T, 1)
+        rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+        steps = len(observations)
+        if steps == 0:
+            raise ValueError("an episode needs at least one step; got 0 observations")
+        if actions.ndim != 2 or len(actions) != steps or len(rewards) != steps:
+            raise ValueError(
+                f"episode lengths disagree: {steps} observations, actions of shape {actions.shape}, "
+                f"{len(rewards)} rewards; each must have T entries (actions (T, action_dim))"
+            )
+        obs = self._stack_observations(observations)
+        actions = self._check_spaces(obs, actions)
+
+        if _PARTIAL_NAME in self._file:
+            del self._file[_PARTIAL_NAME]
+        group = self._file.create_group(_PARTIAL_NAME)
+        obs_group = group.create_group("obs")
+        for key, values in obs.items():
+            if values.dtype == np.uint8 and values.ndim == 4:  # images (T, H, W, C): one chunk per frame
+                obs_group.create_dataset(key, data=values, chunks=(1, *values.shape[1:]), **_IMAGE_COMPRESSION)
+            else:
+                obs_group.create_dataset(key, data=values)
+        group.create_dataset("actions", data=actions)
+        group.create_dataset("rewards", data=rewards)
+        dones = np.zeros(steps, dtype=np.int64)
+        dones[-1] = 1
+        group.create_dataset("dones", data=dones)
+        group.attrs["num_samples"] = steps
+        group.attrs["success"] = bool(success)
+        group.attrs["source"] = self.source
+        if seed is not None:  # HDF5 attributes cannot be None: an unknown seed/mode is an absent attribute
+            group.attrs["seed"] = int(seed)
+        if mode is not None:
+            group.attrs["mode"] = str(mode)
+        name = f"demo_{self._next_index}"
+        self._file.move(_PARTIAL_NAME, f"data/{name}")  # the episode becomes visible only once complete
+        self.num_episodes += 1
+        self._next_index += 1
+        self._update_total()
+        self._file.flush()
+        return name
+
+    def _stack_observations(self, observations: Sequence) -> dict[str, np.ndarray]:
+        array_obs = not isinstance(observations[0], Mapping)
+        if self._array_obs is None:
+            self._array_obs = array_obs
+        elif self._array_obs != array_obs:
+            raise ValueError("observations switched between dict and array across episodes")
+        try:
+            if array_obs:
+                stacked = {ARRAY_OBS_KEY: np.stack([np.asarray(o) for o in observations])}
+            else:
+                keys = list(observations[0])
+                stacked = {k: np.stack([np.asarray(o[k]) for o in observations]) for k in keys}
+        except (KeyError, ValueError) as err:
+            raise ValueError(f"observations within an episode must share keys and shapes: {err}") from None
+        layout = {k: (v.shape[1:], v.dtype) for k, v in stacked.items()}
+        if self._obs_layout is None:
+            self._obs_layout = layout
+        elif layout != self._obs_layout:
+            raise ValueError(f"observation layout {layout} differs from the first episode's {self._obs_layout}")
+        return stacked
+
+    def _check_spaces(self, obs: dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+        """Check the episode against the declared spaces; returns the actions in the action space's dtype."""
+        if self.observation_space is not None:
+            first = obs[ARRAY_OBS_KEY][0] if self._array_obs else {k: v[0] for k, v in obs.items()}
+            if not self.observation_space.contains(first):
+                raise ValueError(f"first observation {first!r} is outside the declared space {self.observation_space}")
+        if self.action_space is None:
+            return actions
+        try:
+            return _to_space_layout(actions, self.action_space)
+        except ValueError as err:
+            raise ValueError(f"episode rejected, actions do not fit {self.action_space}: {err}") from None
+
+    def close(self) -> None:
+        """Drop any half-written episode and close the file."""
+        if self._file is not None and self._file.id.valid:
+            if _PARTIAL_NAME in self._file:
+                del self._file[_PARTIAL_NAME]
+            self._file.close()
+
+    def __enter__(self) -> DemoWriter:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+def _to_space_layout(actions: np.ndarray, space: spaces.Space) -> np.ndarray:
+    """Validate (T, D) actions against `space` (ValueError naming the bad value) and return them as (T, D)
+    in the space's dtype (float32 for a mixed Tuple space, whose actions are stored flat)."""
+    spec = ActionSpec(space)
+    flat = spec.from_model(spec.to_model(actions))
+    return np.asarray(flat).reshape(len(actions), len(spec))
+
+
+# ----------------------------------------------------------------------------------------------- reader
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """One demo's metadata; `start` indexes its first sample in the flat Demonstrations arrays."""
+
+    name: str
+    start: int
+    length: int
+    seed: int | None
+    mode: str | None
+    success: bool | None
+    source: str | None
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """What a dataset file says about its task, its episodes and its spaces."""
+
+    path: Path
+    env_name: str | None
+    env_kwargs: dict[str, Any]
+    env_type: int | None
+    observation_space: spaces.Space
+    action_space: spaces.Space
+    spaces_from: Literal["file", "env", "data"]
+    """Where the spaces came from: stored in the file, built from the env, or inferred from the data."""
+    episodes: tuple[EpisodeInfo, ...] = field(default_factory=tuple)
+
+    @property
+    def env_args(self) -> dict[str, Any]:
+        """robomimic's env_args, as stored in the file."""
+        return {"env_name": self.env_name, "type": self.env_type, "env_kwargs": dict(self.env_kwargs)}
+
+    @property
+    def num_samples(self) -> int:
+        return sum(episode.length for episode in self.episodes)
+
+    def episode_index(self) -> np.ndarray:
+        """(N,) int array: the episode each sample belongs to."""
+        return np.repeat(np.arange(len(self.episodes)), [episode.length for episode in self.episodes])
+
+
+def load_demonstrations(
+    path: str | os.PathLike, *, filter_key: str | None = None, use_env: bool = True
+) -> tuple[Demonstrations, DatasetInfo]:
+    """Read every demo (or those in `mask/<filter_key>`) into flat arrays, in demo-number order.
+
+    Spaces come from the file's stored spaces; else from the env (`gymnasium.make(env_name, **env_kwargs)`,
+    when `use_env` and it is importable); else they are inferred from the data (see docs/dataset-format.md).
+    """
+    path = Path(path)
+    with _open_hdf5(path, "r") as file:
+        if "data" not in file:
+            raise ValueError(f"{path} has no 'data' group; not a robomimic-layout dataset")
+        data = file["data"]
+        env_args = _read_env_args(data, path)
+        names = _demo_names(data)
+        if filter_key is not None:
+            if f"mask/{filter_key}" not in file:
+                known = sorted(file["mask"]) if "mask" in file else []
+                raise ValueError(f"{path} has no filter key {filter_key!r}; known: {known}")
+            wanted = {n.decode() if isinstance(n, bytes) else str(n) for n in file[f"mask/{filter_key}"][()]}
+            names = [name for name in names if name in wanted]
+        if not names:
+            raise ValueError(f"{path} holds no complete demos under data/ (expected groups demo_0, demo_1, ...)")
+        try:
+            observations, actions, episodes = _read_demos(data, names)
+        except (KeyError, OSError) as err:
+            raise ValueError(f"{path} is damaged or incomplete: {err}") from None
+        stored_spaces = (data.attrs.get("observation_space"), data.attrs.get("action_space"))
+
+    try:
+        obs_space, action_space, spaces_from = _resolve_spaces(env_args, stored_spaces, observations, actions, use_env)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+    if not isinstance(obs_space, spaces.Dict):
+        if len(observations) != 1:
+            raise ValueError(f"{path}: observation space {obs_space} is not a Dict but obs/ holds {list(observations)}")
+        observations = next(iter(observations.values()))
+    elif set(observations) != set(obs_space.spaces):
+        raise ValueError(
+            f"{path}: obs/ keys {sorted(observations)} do not match the observation space's {sorted(obs_space.spaces)}"
+        )
+    actions = _cast_actions(actions, action_space, path)
+    info = DatasetInfo(
+        path=path,
+        env_name=env_args.get("env_name"),
+        env_kwargs=dict(env_args.get("env_kwargs") or {}),
+        env_type=env_args.get("type"),
+        observation_space=obs_space,
+        action_space=action_space,
+        spaces_from=spaces_from,
+        episodes=tuple(episodes),
+    )
+    return Demonstrations(observations, actions), info
+
+
+def _open_hdf5(path: Path, mode: str) -> h5py.File:
+    if mode == "r" and not path.exists():
+        raise FileNotFoundError(f"dataset {path} does not exist")
+    if path.is_dir():
+        raise ValueError(f"dataset path {path} is a directory, expected an HDF5 file")
+    try:
+        return h5py.File(path, mode)
+    except OSError as err:
+        # h5py's messages are multi-line C traces; keep the first line only.
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ValueError(f"{path} is not a readable HDF5 file (corrupt or truncated?): {reason}") from None
+
+
+def _demo_names(data: h5py.Group) -> list[str]:
+    """demo_<i> groups in numeric order (demo_2 before demo_10); temporary and other names are skipped."""
+    found = [(int(m.group(1)), name) for name in data.keys() if (m := _DEMO_NAME.match(name))]
+    return [name for _, name in sorted(found)]
+
+
+def _read_env_args(data: h5py.Group, path: Path) -> dict[str, Any]:
+    raw = data.attrs.get("env_args")
+    if raw is None:
+        return {}
+    try:
+        env_args = json.loads(raw)
+    except (json.JSONDecodeError, TypeError) as err:
+        raise ValueError(f"{path}: data attribute env_args is not valid JSON: {err}") from None
+    if not isinstance(env_args, dict):
+        raise ValueError(f"{path}: data attribute env_args must be a JSON object, got {raw!r}")
+    return env_args
+
+
+def _attr(attrs: h5py.AttributeManager, key: str, kind: type) -> Any:
+    value = attrs.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bytes):
+        value = value.decode()
+    return kind(value.item() if isinstance(value, np.generic) else value)
+
+
+def _read_demos(data: h5py.Group, names: list[str]):
+    obs_parts: dict[str, list[np.ndarray]] = {}
+    action_parts: list[np.ndarray] = []
+    episodes: list[EpisodeInfo] = []
+    start = 0
+    keys: list[str] | None = None
+    for name in names:
+        demo = data[name]
+        actions = demo["actions"][()]
+        if actions.ndim == 1:
+            actions = actions[:, None]
+        length = len(actions)
+        demo_keys = sorted(demo["obs"].keys())
+        if keys is None:
+            keys = demo_keys
+        elif demo_keys != keys:
+            raise ValueError(f"{name} has obs keys {demo_keys}, but earlier demos have {keys}")
+        for key in keys:
+            values = demo["obs"][key][()]
+            if len(values) != length:
+                raise ValueError(f"{name}/obs/{key} has {len(values)} steps but {name}/actions has {length}")
+            obs_parts.setdefault(key, []).append(values)
+        action_parts.append(actions)
+        attrs = demo.attrs
+        episodes.append(
+            EpisodeInfo(
+                name=name,
+                start=start,
+                length=length,
+                seed=_attr(attrs, "seed", int),
+                mode=_attr(attrs, "mode", str),
+                success=_attr(attrs, "success", bool),
+                source=_attr(attrs, "source", str),
+            )
+        )
+        start += length
+    observations = {key: np.concatenate(parts) for key, parts in obs_parts.items()}
+    return observations, np.concatenate(action_parts), episodes
+
+
+def _compact(spec: dict[str, Any]) -> dict[str, Any]:
+    """Uniform Box bounds as scalars, so an image space's attribute is a line, not 67,500 numbers per bound."""
+    if spec["type"] == "Box":
+        low, high = np.asarray(spec["low"]), np.asarray(spec["high"])
+        if low.size and (low == low.flat[0]).all() and (high == high.flat[0]).all():
+            return {**spec, "low": low.flat[0].item(), "high": high.flat[0].item()}
+    if spec["type"] == "Dict":
+        return {**spec, "spaces": {key: _compact(sub) for key, sub in spec["spaces"].items()}}
+    if spec["type"] == "Tuple":
+        return {**spec, "spaces": [_compact(sub) for sub in spec["spaces"]]}
+    return spec
+
+
+def _expand(spec: dict[str, Any]) -> dict[str, Any]:
+    """Inverse of `_compact`."""
+    if spec["type"] == "Box" and np.ndim(spec["low"]) == 0:
+        shape = tuple(spec["shape"])
+        return {**spec, "low": np.full(shape, spec["low"]).tolist(), "high": np.full(shape, spec["high"]).tolist()}
+    if spec["type"] == "Dict":
+        return {**spec, "spaces": {key: _expand(sub) for key, sub in spec["spaces"].items()}}
+    if spec["type"] == "Tuple":
+        return {**spec, "spaces": [_expand(sub) for sub in spec["spaces"]]}
+    return spec
+
+
+def _stored_space(raw: str | bytes | None) -> spaces.Space | None:
+    if raw is None:
+        return None
+    try:
+        return space_from_json(_expand(json.loads(raw)))
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"stored space attribute is not a valid space description ({err}): {str(raw)[:200]}") from None
+
+
+def _resolve_spaces(env_args, stored, observations, actions, use_env):
+    """Per space: stored in the file, else the env's (if importable), else inferred from the data."""
+    obs_space = _stored_space(stored[0])
+    action_space = _stored_space(stored[1])
+    if obs_space is not None and action_space is not None:
+        return obs_space, action_space, "file"
+    env_name = env_args.get("env_name")
+    if use_env and env_name:
+        try:
+            env = gymnasium.make(env_name, **(env_args.get("env_kwargs") or {}))
+        except (gymnasium.error.Error, ImportError):
+            env = None  # another tool's env that is not installed here: fall back to the data
+        if env is not None:
+            env.close()
+            return obs_space or env.observation_space, action_space or env.action_space, "env"
+    obs_space = obs_space or infer_observation_space(observations)
+    return obs_space, action_space or infer_action_space(actions), "data"
+
+
+def infer_observation_space(observations: Mapping[str, np.ndarray]) -> spaces.Space:
+    """A Dict of Boxes: uint8 keys get [0, 255] (images), others the data's per-element min/max.
+
+    A file whose only key is `ARRAY_OBS_KEY` holds a flat observation and gets that key's Box.
+    """
+    boxes = {}
+    for key, values in observations.items():
+        if values.dtype == np.uint8:
+            boxes[key] = spaces.Box(0, 255, shape=values.shape[1:], dtype=np.uint8)
+        else:
+            dtype = values.dtype if np.issubdtype(values.dtype, np.floating) else np.float32
+            boxes[key] = spaces.Box(values.min(axis=0).astype(dtype), values.max(axis=0).astype(dtype), dtype=dtype)
+    if list(boxes) == [ARRAY_OBS_KEY]:
+        return boxes[ARRAY_OBS_KEY]
+    return spaces.Dict(boxes)
+
+
+def infer_action_space(actions: np.ndarray) -> spaces.Space:
+    """Non-negative integer actions -> MultiDiscrete(max + 1 per dim); float actions -> Box over the data's range.
+
+    Integer actions with negative values are ambiguous (which categories exist?) and raise ValueError.
+    """
+    if np.issubdtype(actions.dtype, np.integer) or actions.dtype == np.bool_:
+        if actions.min() < 0:
+            raise ValueError(
+                f"integer actions include {int(actions.min())}; cannot infer categories from negative values. "
+                "Store an action_space attribute on the data group (see docs/dataset-format.md)"
+            )
+        return spaces.MultiDiscrete(actions.max(axis=0).astype(np.int64) + 1)
+    if not np.issubdtype(actions.dtype, np.floating):
+        raise ValueError(f"actions have dtype {actions.dtype}; expected integers or floats")
+    return spaces.Box(actions.min(axis=0), actions.max(axis=0), dtype=actions.dtype)
+
+
+def _cast_actions(actions: np.ndarray, action_space: spaces.Space, path: Path) -> np.ndarray:
+    try:
+        return _to_space_layout(actions, action_space)
+    except ValueError as err:
+        raise ValueError(f"{path}: actions do not fit the action space {action_space}: {err}") from None

@@ -1,0 +1,517 @@
+"""Roll a policy out in its task and measure it: success (Wilson interval), completion time, failures,
+mode entropy, and the joint-action fidelity to the task's demonstrator on the states the policy visits.
+
+Rollouts run in Gymnasium vector envs with autoreset disabled: every env slot is reset explicitly with the
+next episode's seed (seed + i), so the evaluated seeds are exactly seed, ..., seed + episodes - 1 whatever
+the number of workers, and each episode is counted exactly once. The policy is called once per step on
+the whole batch. (Its random draws depend on the batch layout, so results are reproducible for a fixed
+`num_envs`, not across different ones.) Workers are started with "spawn" (a forked MuJoCo GL context or
+torch thread pool is unsafe), so a script that evaluates with more than one env needs Python's
+`if __name__ == "__main__":` guard.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any, Callable, Mapping, Protocol
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+from tqdm import tqdm
+
+import stochact
+from stochact.analysis.fidelity import continuous_off_support_rate, energy_distance, off_support_rate, total_variation
+from stochact.data.collect import env_action, expert_seed, make_env
+from stochact.experts.base import Expert
+
+TIMEOUT = "timeout"
+"""Failure reason of an episode cut by the env's TimeLimit (truncated without success)."""
+
+
+class SamplingPolicy(Protocol):
+    """What evaluation needs from a policy (`stochact.make_policy` / `load_policy` return one)."""
+
+    observation_space: spaces.Space
+    action_space: spaces.Space
+
+    def sample(self, observations: Any, generator: torch.Generator | None = None) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class FidelityConfig:
+    """The separate single-env pass comparing the policy's joint action distribution with the demonstrator's."""
+
+    episodes: int = 2
+    """Policy rollouts (seeds seed, seed + 1, ...) whose visited states are measured."""
+    samples: int = 64
+    """Draws of the policy (and, for continuous experts, of the demonstrator) per state. The reported
+    `floor` is the distance this many of the demonstrator's own draws get, i.e. the estimator's noise."""
+    max_states: int = 60
+    """Stop measuring after this many states (rollouts still finish). Bounds the cost: a policy without
+    `sample_many` encodes `samples` copies of each observation (0.17 s per state for 64 arm images on
+    one CPU core)."""
+
+    def __post_init__(self):
+        for name in ("episodes", "samples", "max_states"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"FidelityConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class EpisodeRecord:
+    """One evaluation episode."""
+
+    episode: int
+    seed: int
+    success: bool
+    steps: int
+    duration_s: float
+    mode: str | None
+    failure: str | None
+    """None on success, "timeout" on truncation, else the env's info["failure"] (or "terminated")."""
+    path: list[list[float]] | None = None
+    """Positions along the episode (info["position"], else obs["ee_pos"]), when the task exposes them."""
+
+
+@dataclass
+class FidelityResult:
+    """Distance between the policy's and the demonstrator's action distributions at the policy's states.
+
+    `floor` is the same statistic for `samples` draws of the demonstrator against itself: the value a
+    perfect policy would get with this many samples (the estimators are biased upwards).
+    """
+
+    metric: str
+    """"total_variation" (discrete actions, exact expert distribution) or "energy_distance" (continuous)."""
+    mean: float
+    std: float
+    floor: float
+    off_support_rate: float | None
+    """Fraction of policy samples the demonstrator never takes in that state; for continuous actions, those
+    farther than `stochact.analysis.fidelity.DEFAULT_TOLERANCE` from all of its draws."""
+    states: int
+    episodes: int
+    samples_per_state: int
+
+
+@dataclass
+class EvalResult:
+    """Every number `stochact eval` reports; `to_json`/`from_json` round-trip it."""
+
+    env_name: str
+    env_kwargs: dict[str, Any]
+    method: str | None
+    episodes: int
+    seed: int
+    num_envs: int
+    successes: int
+    success_rate: float
+    success_ci95: tuple[float, float]
+    """Wilson score interval for the success probability."""
+    completion_time_mean_s: float | None
+    """Mean of steps x env dt over successful episodes; None without successes."""
+    completion_time_std_s: float | None
+    """Sample standard deviation of the same; None with fewer than two successes."""
+    failures: dict[str, int]
+    modes: dict[str, int]
+    """Successful episodes per mode (all of the task's MODES listed, zeros included)."""
+    mode_entropy: float | None
+    """H(mode) / log(len(MODES)) over successful episodes: 1 = modes used evenly, 0 = one mode; None if < 2 modes."""
+    fidelity: FidelityResult | None
+    records: list[EpisodeRecord] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_json(self, path: str | os.PathLike | None = None) -> str:
+        """The result as JSON text; also written to `path` when given."""
+        text = json.dumps(self.to_dict(), indent=2)
+        if path is not None:
+            Path(path).write_text(text + "\n")
+        return text
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
+        data = dict(data)
+        data["success_ci95"] = tuple(data["success_ci95"])
+        data["fidelity"] = FidelityResult(**data["fidelity"]) if data.get("fidelity") else None
+        data["records"] = [EpisodeRecord(**record) for record in data.get("records", [])]
+        return cls(**data)
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike) -> EvalResult:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def summary(self) -> str:
+        """A few human-readable lines."""
+        low, high = self.success_ci95
+        lines = [
+            f"{self.env_name}: success {self.successes}/{self.episodes} = {self.success_rate:.0%} "
+            f"(95% CI {low:.0%}-{high:.0%})"
+        ]
+        if self.completion_time_mean_s is not None:
+            spread = f" ± {self.completion_time_std_s:.1f}" if self.completion_time_std_s is not None else ""
+            lines.append(f"completion time {self.completion_time_mean_s:.1f}{spread} s (successful episodes)")
+        if self.failures:
+            lines.append("failures: " + ", ".join(f"{k} {v}" for k, v in sorted(self.failures.items())))
+        if self.mode_entropy is not None:
+            counts = ", ".join(f"{k} {v}" for k, v in self.modes.items())
+            lines.append(f"mode entropy {self.mode_entropy:.2f} ({counts})")
+        if self.fidelity is not None:
+            f = self.fidelity
+            off = f", off-support {f.off_support_rate:.1%}" if f.off_support_rate is not None else ""
+            lines.append(f"{f.metric} to demonstrator {f.mean:.3f} (floor {f.floor:.3f}) over {f.states} states{off}")
+        return "\n".join(lines)
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval; unlike the normal approximation it stays inside [0, 1] and is sane at 0 or n."""
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {successes}/{trials}")
+    p = successes / trials
+    denom = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mode_entropy(modes: list[str | None], known_modes: tuple[str, ...]) -> float | None:
+    """Normalised entropy of the modes taken (None entries ignored); None for a task with < 2 modes."""
+    if len(known_modes) < 2:
+        return None
+    counts = np.array([sum(m == k for m in modes) for k in known_modes], dtype=np.float64)
+    if counts.sum() == 0:
+        return None
+    p = counts[counts > 0] / counts.sum()
+    return max(0.0, float(-(p * np.log(p)).sum() / math.log(len(known_modes))))  # no -0.0
+
+
+def evaluate(
+    policy: SamplingPolicy,
+    env_name: str,
+    env_kwargs: Mapping[str, Any] | None = None,
+    episodes: int = 50,
+    seed: int = 0,
+    num_envs: int | None = None,
+    video: str | os.PathLike | None = None,
+    *,
+    fidelity: FidelityConfig | None = FidelityConfig(),
+    video_episodes: int = 2,
+    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
+    progress: bool = False,
+) -> EvalResult:
+    """Roll `policy` out for `episodes` episodes of `env_name` (a Gymnasium id, possibly `module:EnvId`).
+
+    `num_envs` defaults to one env per CPU core (at most `episodes`); 1 runs in-process. Fidelity is
+    skipped when `fidelity` is None or `expert_fn` has no demonstrator for the task. `video` (.gif or
+    .mp4) records the first `video_episodes` episodes of a separate single-env pass.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if num_envs is not None and num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1 or None (one per CPU core), got {num_envs}")
+    env_kwargs = dict(env_kwargs or {})
+    probe = make_env(env_name, env_kwargs)
+    try:
+        check_compatible(policy.observation_space, probe.observation_space, "observation")
+        check_compatible(policy.action_space, probe.action_space, "action")
+        known_modes = tuple(getattr(probe.unwrapped, "MODES", ()))
+        dt = float(getattr(probe.unwrapped, "dt", 1.0))
+    finally:
+        probe.close()
+    num_envs = min(num_envs or os.cpu_count() or 1, episodes)
+    records = _vector_rollouts(policy, env_name, env_kwargs, episodes, seed, num_envs, dt, progress)
+
+    successes = [r for r in records if r.success]
+    times = np.array([r.duration_s for r in successes])
+    failures = Counter(r.failure for r in records if not r.success)
+    modes = Counter(r.mode for r in successes if r.mode is not None)
+    fidelity_result = None
+    if fidelity is not None:
+        fidelity_result = measure_fidelity(policy, env_name, env_kwargs, seed, fidelity, expert_fn)
+    if video is not None:
+        record_video(policy, env_name, env_kwargs, video, seed, video_episodes)
+    return EvalResult(
+        env_name=env_name,
+        env_kwargs=env_kwargs,
+        method=getattr(policy, "method", None),
+        episodes=episodes,
+        seed=seed,
+        num_envs=num_envs,
+        successes=len(successes),
+        success_rate=len(successes) / episodes,
+        success_ci95=wilson_interval(len(successes), episodes),
+        completion_time_mean_s=float(times.mean()) if len(times) else None,
+        completion_time_std_s=float(times.std(ddof=1)) if len(times) > 1 else None,
+        failures=dict(sorted(failures.items())),
+        modes={mode: modes.get(mode, 0) for mode in known_modes} | dict(modes),
+        mode_entropy=mode_entropy([r.mode for r in successes], known_modes),
+        fidelity=fidelity_result,
+        records=records,
+    )
+
+
+def check_compatible(policy_space: spaces.Space, env_space: spaces.Space, what: str) -> None:
+    """Raise ValueError unless a policy trained on `policy_space` can act in an env with `env_space`.
+
+    Layouts must match (types, keys, shapes, categories); Box bounds may differ, because a dataset's
+    inferred spaces take their bounds from the data.
+    """
+    problem = _space_mismatch(policy_space, env_space)
+    if problem is not None:
+        raise ValueError(f"the policy's {what} space does not match the task's: {problem}")
+
+
+def _space_mismatch(a: spaces.Space, b: spaces.Space, where: str = "") -> str | None:
+    if type(a) is not type(b):
+        return f"{where or 'space'} is {type(a).__name__} for the policy but {type(b).__name__} for the task"
+    if isinstance(a, spaces.Dict):
+        if set(a.spaces) != set(b.spaces):
+            return f"keys {sorted(a.spaces)} (policy) vs {sorted(b.spaces)} (task)"
+        for key in a.spaces:
+            if (problem := _space_mismatch(a[key], b[key], f"{where}[{key!r}]")) is not None:
+                return problem
+        return None
+    if isinstance(a, spaces.Tuple):
+        if len(a.spaces) != len(b.spaces):
+            return f"{len(a.spaces)} (policy) vs {len(b.spaces)} (task) Tuple entries"
+        for i, (sa, sb) in enumerate(zip(a.spaces, b.spaces)):
+            if (problem := _space_mismatch(sa, sb, f"{where}[{i}]")) is not None:
+                return problem
+        return None
+    if isinstance(a, spaces.Box):
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return f"{where or 'Box'} has shape {a.shape} {a.dtype} (policy) vs {b.shape} {b.dtype} (task)"
+        return None
+    return None if a == b else f"{where or 'space'} is {a} (policy) vs {b} (task)"
+
+
+def _make_vector_env(env_name: str, env_kwargs: dict[str, Any], num_envs: int) -> gymnasium.vector.VectorEnv:
+    env_fns = [partial(make_env, env_name, env_kwargs)] * num_envs
+    if num_envs == 1:
+        return SyncVectorEnv(env_fns, autoreset_mode=AutoresetMode.DISABLED)
+    # spawn, not fork: the parent may hold a MuJoCo GL context or torch threads, neither survives a fork.
+    return AsyncVectorEnv(env_fns, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+
+
+def _vector_actions(actions: np.ndarray, space: spaces.Space) -> Any:
+    """Policy output (B, D) -> the batched action a vector env over `space` steps with."""
+    if isinstance(space, spaces.Discrete):
+        return actions.reshape(len(actions)).astype(space.dtype)
+    if isinstance(space, spaces.Tuple):
+        rows = [env_action(row, space) for row in actions]
+        return tuple(np.stack([row[i] for row in rows]) for i in range(len(space.spaces)))
+    return actions
+
+
+def _info_at(infos: dict[str, Any], key: str, index: int, default: Any = None) -> Any:
+    """Env `index`'s value of `key` in a vector env's batched info dict."""
+    if key in infos and infos.get(f"_{key}", np.ones(index + 1, bool))[index]:
+        value = infos[key][index]
+        return value.item() if isinstance(value, np.generic) else value
+    return default
+
+
+def _position(infos: dict[str, Any], obs: Any, index: int) -> list[float] | None:
+    position = _info_at(infos, "position", index)
+    if position is None and isinstance(obs, dict) and "ee_pos" in obs:
+        position = obs["ee_pos"][index]
+    return None if position is None else [round(float(x), 4) for x in np.ravel(position)]
+
+
+def _vector_rollouts(policy, env_name, env_kwargs, episodes, seed, num_envs, dt, progress) -> list[EpisodeRecord]:
+    envs = _make_vector_env(env_name, env_kwargs, num_envs)
+    generator = torch.Generator().manual_seed(seed)
+    records: list[EpisodeRecord | None] = [None] * episodes
+    slot_episode = list(range(num_envs))  # episode id each slot is running; -1 once the slot is idle
+    next_episode = num_envs
+    steps = np.zeros(num_envs, dtype=np.int64)
+    try:
+        obs, infos = envs.reset(seed=[seed + i for i in range(num_envs)])
+        paths = [[p] if (p := _position(infos, obs, j)) is not None else [] for j in range(num_envs)]
+        with tqdm(total=episodes, desc=f"eval {env_name}", unit="ep", disable=not progress) as bar:
+            while next_episode < episodes or any(e >= 0 for e in slot_episode):
+                actions = policy.sample(obs, generator=generator)
+                obs, _, terminated, truncated, infos = envs.step(_vector_actions(actions, envs.single_action_space))
+                steps += 1
+                done = np.logical_or(terminated, truncated)
+                for j in range(num_envs):
+                    if slot_episode[j] < 0:
+                        continue
+                    if (p := _position(infos, obs, j)) is not None:
+                        paths[j].append(p)
+                    if not done[j]:
+                        continue
+                    success = bool(_info_at(infos, "is_success", j, False))
+                    failure = None
+                    if not success:
+                        failure = TIMEOUT if truncated[j] and not terminated[j] else (
+                            _info_at(infos, "failure", j) or "terminated")
+                    episode = slot_episode[j]
+                    records[episode] = EpisodeRecord(
+                        episode=episode,
+                        seed=seed + episode,
+                        success=success,
+                        steps=int(steps[j]),
+                        duration_s=round(float(steps[j]) * dt, 6),
+                        mode=_info_at(infos, "mode", j),
+                        failure=failure,
+                        path=paths[j] or None,
+                    )
+                    bar.update(1)
+                    slot_episode[j] = next_episode if next_episode < episodes else -1
+                    next_episode += slot_episode[j] >= 0
+                if done.any():
+                    # Finished slots start their next episode; idle slots restart unseeded and are ignored.
+                    reset_seeds = [seed + slot_episode[j] if done[j] and slot_episode[j] >= 0 else None
+                                   for j in range(num_envs)]
+                    obs, reset_infos = envs.reset(seed=reset_seeds, options={"reset_mask": done})
+                    for j in np.flatnonzero(done):
+                        steps[j] = 0
+                        p = _position(reset_infos, obs, j)
+                        paths[j] = [p] if p is not None else []
+    finally:
+        envs.close()
+    assert all(r is not None for r in records), "every episode is recorded exactly once"
+    return records  # type: ignore[return-value]
+
+
+def _repeat(obs: Any, n: int) -> Any:
+    """One observation -> a batch of n copies."""
+    if isinstance(obs, dict):
+        return {k: np.repeat(np.asarray(v)[None], n, axis=0) for k, v in obs.items()}
+    return np.repeat(np.asarray(obs)[None], n, axis=0)
+
+
+def _batch_of_one(obs: Any) -> Any:
+    return _repeat(obs, 1)
+
+
+def _draws(policy: SamplingPolicy, obs: Any, n: int, generator: torch.Generator) -> np.ndarray:
+    """(n, D) policy actions for one observation; `policy.sample_many(obs, n, generator=...)`, where the
+    policy has it, encodes the observation once instead of n times."""
+    sample_many = getattr(policy, "sample_many", None)
+    if sample_many is not None:
+        actions = sample_many(obs, n, generator=generator)
+    else:
+        actions = policy.sample(_repeat(obs, n), generator=generator)
+    return np.asarray(actions).reshape(n, -1)
+
+
+def measure_fidelity(
+    policy: SamplingPolicy,
+    env_name: str,
+    env_kwargs: Mapping[str, Any],
+    seed: int,
+    config: FidelityConfig,
+    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
+) -> FidelityResult | None:
+    """At each state the policy visits (first `config.max_states` of `config.episodes` rollouts), compare
+    `config.samples` policy draws with the demonstrator: TV and off-support against its exact
+    distribution when it has one, else energy distance to as many of its draws. None without a demonstrator."""
+    env = make_env(env_name, env_kwargs)
+    generator = torch.Generator().manual_seed(seed + 1)
+    distances: list[float] = []
+    floors: list[float] = []
+    off_support: list[float] = []
+    metric = None
+    try:
+        try:
+            expert = expert_fn(env, expert_seed(seed))
+        except ValueError:
+            return None  # no demonstrator for this task
+        for i in range(config.episodes):
+            obs, _ = env.reset(seed=seed + i)
+            expert.reset()
+            while True:
+                if len(distances) < config.max_states:
+                    samples = _draws(policy, obs, config.samples, generator)
+                    try:
+                        target = expert.action_distribution()
+                    except NotImplementedError:
+                        target = None
+                    if target is not None:
+                        metric = "total_variation"
+                        own = np.asarray(expert.sample(config.samples)).reshape(config.samples, -1)
+                        distances.append(total_variation(samples.astype(np.int64), target))
+                        floors.append(total_variation(own.astype(np.int64), target))
+                        off_support.append(off_support_rate(samples.astype(np.int64), target))
+                    else:
+                        metric = "energy_distance"
+                        draws = np.asarray(expert.sample(2 * config.samples), dtype=np.float64)
+                        draws = draws.reshape(2 * config.samples, -1)
+                        reference, own = draws[: config.samples], draws[config.samples :]
+                        distances.append(energy_distance(samples.astype(np.float64), reference))
+                        floors.append(energy_distance(own, reference))
+                        off_support.append(continuous_off_support_rate(samples, reference))
+                    action = samples[0]
+                else:
+                    action = np.asarray(policy.sample(_batch_of_one(obs), generator=generator)).reshape(-1)
+                obs, _, terminated, truncated, _ = env.step(env_action(action, env.action_space))
+                if terminated or truncated:
+                    break
+    finally:
+        env.close()
+    if not distances:
+        return None
+    return FidelityResult(
+        metric=metric,
+        mean=float(np.mean(distances)),
+        std=float(np.std(distances)),
+        floor=float(np.mean(floors)),
+        off_support_rate=float(np.mean(off_support)) if off_support else None,
+        states=len(distances),
+        episodes=config.episodes,
+        samples_per_state=config.samples,
+    )
+
+
+def record_video(
+    policy: SamplingPolicy,
+    env_name: str,
+    env_kwargs: Mapping[str, Any],
+    path: str | os.PathLike,
+    seed: int = 0,
+    episodes: int = 2,
+) -> Path:
+    """Render `episodes` rollouts (seeds seed, seed + 1, ...) to a GIF or MP4, one after another."""
+    import imageio.v3 as iio
+
+    path = Path(path)
+    if path.suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"video path must end in .gif or .mp4, got {path}")
+    env = make_env(env_name, {**env_kwargs, "render_mode": "rgb_array"})
+    generator = torch.Generator().manual_seed(seed + 2)
+    frames = []
+    try:
+        fps = int(env.metadata.get("render_fps") or round(1 / getattr(env.unwrapped, "dt", 0.2)))
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            frames.append(env.render())
+            while True:
+                action = np.asarray(policy.sample(_batch_of_one(obs), generator=generator)).reshape(-1)
+                obs, _, terminated, truncated, _ = env.step(env_action(action, env.action_space))
+                frames.append(env.render())
+                if terminated or truncated:
+                    break
+    finally:
+        env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        if path.suffix.lower() == ".gif":
+            iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
+        else:
+            iio.imwrite(path, np.stack(frames), fps=fps)
+    except (ImportError, ValueError, OSError) as err:
+        hint = " (MP4 needs `pip install imageio[ffmpeg]`; or write a .gif)" if path.suffix.lower() == ".mp4" else ""
+        raise ValueError(f"cannot write video {path}: {str(err).splitlines()[0]}{hint}") from None
+    return path

@@ -1,0 +1,123 @@
+"""The `stochact` command end to end with tiny budgets, and its one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import pytest
+from typer.testing import CliRunner
+
+from stochact.cli import app
+from stochact.data.collect import collect
+from tests.gridworld import make_grid_expert
+
+runner = CliRunner()
+
+
+def _run(*args: str):
+    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_collect_train_eval_analyze(tmp_path):
+    data = tmp_path / "car.hdf5"
+    run = tmp_path / "run"
+    result = _run("collect", "stochact/DriveStraight-v0", "--episodes", 3, "--seed", 7, "--out", data, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert "wrote 3 episodes" in result.stdout
+    with h5py.File(data) as file:
+        assert sorted(file["data"]) == ["demo_0", "demo_1", "demo_2"]
+        assert file["data/demo_0"].attrs["seed"] == 7
+
+    result = _run("train", data, "--method", "independent", "--steps", 30, "--out", run, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert {"policy.json", "model.safetensors", "metrics.jsonl", "task.json"} <= {p.name for p in run.iterdir()}
+    task = json.loads((run / "task.json").read_text())
+    assert task["env_args"]["env_name"] == "stochact/DriveStraight-v0" and task["method"] == "independent"
+    assert [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()][-1] == 29
+
+    result = _run("eval", run, "--episodes", 2, "--seed", 3, "--num-envs", 1, "--no-progress")
+    assert result.exit_code == 0, result.output
+    report = json.loads((run / "eval.json").read_text())
+    assert report["episodes"] == 2 and [r["seed"] for r in report["records"]] == [3, 4]
+    assert 0 <= report["success_ci95"][0] <= report["success_rate"] <= report["success_ci95"][1] <= 1
+    assert report["fidelity"]["metric"] == "energy_distance"
+    assert "stochact/DriveStraight-v0: success" in result.stdout
+
+    result = _run("analyze", data, "--out", tmp_path / "analysis")
+    assert result.exit_code == 0, result.output
+    assert "stochastic given the observation:" in result.stdout and "independence:" in result.stdout
+    assert (tmp_path / "analysis" / "marginal_0.png").is_file()
+    assert (tmp_path / "analysis" / "stochasticity.json").is_file()
+
+
+@pytest.fixture(scope="module")
+def grid_run(tmp_path_factory):
+    """A dataset and a checkpoint of the gridworld (fast to train)."""
+    root = tmp_path_factory.mktemp("grid")
+    collect("tests.gridworld:GridWorld-v0", 4, out=root / "grid.hdf5", expert_fn=make_grid_expert, progress=False)
+    result = _run("train", root / "grid.hdf5", "--method", "autoregressive", "--steps", 5, "--out", root / "run",
+                  "--no-progress")
+    assert result.exit_code == 0, result.output
+    return root
+
+
+def _assert_one_line_error(result, *fragments: str):
+    assert result.exit_code != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def test_unknown_task_and_method(tmp_path, grid_run):
+    _assert_one_line_error(_run("collect", "stochact/Nope-v0", "-n", 1, "--out", tmp_path / "x.hdf5"), "unknown task")
+    _assert_one_line_error(
+        _run("collect", "stochact/DriveStraight-v0", "-n", 1, "--env-kwargs", '{"bogus": 1}', "--out", tmp_path / "x.hdf5"),
+        "bad env_kwargs", "bogus",
+    )
+    _assert_one_line_error(
+        _run("collect", "stochact/DriveStraight-v0", "-n", 1, "--env-kwargs", "[1]", "--out", tmp_path / "x.hdf5"),
+        "--env-kwargs must be a JSON object",
+    )
+    _assert_one_line_error(
+        _run("train", grid_run / "grid.hdf5", "--method", "telepathy", "--out", tmp_path / "r"),
+        "unknown method 'telepathy'", "autoregressive",
+    )
+
+
+def test_missing_and_corrupt_datasets(tmp_path):
+    _assert_one_line_error(
+        _run("train", tmp_path / "missing.hdf5", "--method", "independent", "--out", tmp_path / "r"), "does not exist"
+    )
+    corrupt = tmp_path / "corrupt.hdf5"
+    corrupt.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
+    _assert_one_line_error(_run("train", corrupt, "--method", "independent", "--out", tmp_path / "r"), "corrupt.hdf5")
+    _assert_one_line_error(_run("analyze", corrupt), "not a readable HDF5 file")
+
+
+def test_unwritable_outputs(tmp_path, grid_run):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    _assert_one_line_error(_run("train", grid_run / "grid.hdf5", "--method", "independent", "--out", blocker / "run"),
+                           "cannot write to output folder")
+    _assert_one_line_error(_run("collect", "stochact/DriveStraight-v0", "-n", 1, "--out", blocker / "d.hdf5"),
+                           "cannot write")
+    _assert_one_line_error(_run("analyze", grid_run / "grid.hdf5", "--out", blocker / "analysis"), "cannot write")
+
+
+def test_checkpoint_that_does_not_fit_the_task(tmp_path, grid_run):
+    run = grid_run / "run"
+    task_path = run / "task.json"
+    original = task_path.read_text()
+    try:
+        task = json.loads(original)
+        task["env_args"]["env_name"] = "stochact/DriveStraight-v0"  # 8 sensor bits, not a grid position
+        task_path.write_text(json.dumps(task))
+        _assert_one_line_error(_run("eval", run, "-n", 1, "--num-envs", 1), "does not match")
+    finally:
+        task_path.write_text(original)
+    _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "task.json is missing")
+    (tmp_path / "task.json").write_text("{}")
+    _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "task.json is damaged")
