@@ -1,13 +1,20 @@
 """Variational action prediction: a latent z explains the choice the observation does not (the paper's Sec. IV-C).
 
-    prior      p(z)         uniform categorical (default) or N(0, I)
+    prior      p(z | o)     a small network over a categorical z (or a Gaussian z); optionally the paper's fixed
+                            uniform p(z)
     posterior  q(z | o, a)  an MLP on [features, action]
     decoder    p(a | o, z)  factorised over dimensions: within one z the dimensions are independent, and z carries
                             the correlation between them (which mode the expert chose)
 
-Training maximises the ELBO, E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z)). The categorical latent is relaxed with
-a straight-through Gumbel-softmax whose temperature is annealed; the Gaussian one uses the reparameterisation trick.
-At test time z is drawn from the prior, never fixed at its mean, so every learned mode keeps its share.
+Training maximises the beta-weighted ELBO, E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z|o)). The categorical latent
+is relaxed with a straight-through Gumbel-softmax whose temperature is annealed; the Gaussian one uses the
+reparameterisation trick. At test time z is drawn from the prior, never fixed at its mean, so every mode keeps its
+share.
+
+Defaults differ from the paper's set-up where our measurements on the synthetic problems (README, "Variational
+defaults") showed it failing: with a fixed uniform prior and beta = 1, training within a few thousand steps fell into
+posterior collapse (z ignored, the head becomes the independent one), and when it did not, mode shares were skewed
+because each mode gets a whole number of the latent_size categories.
 """
 
 from __future__ import annotations
@@ -28,17 +35,19 @@ from stochact.spaces import ActionSpec
 
 @dataclass
 class VariationalConfig(IndependentConfig):
-    latent: Literal["categorical", "gaussian"] = "categorical"
-    """Latent family: a uniform categorical (the paper's choice) or a standard Gaussian."""
+    latent: Literal["auto", "categorical", "gaussian"] = "auto"
+    """Latent family. "auto": categorical (the paper's choice) for all-categorical actions, Gaussian when any dimension
+    is continuous (a categorical z cut a continuous family of actions into too few pieces to learn from)."""
     latent_size: int = 8
     """Categories of the categorical latent (at least the number of modes), or dimensions of the Gaussian one."""
-    beta: float = 1.0
-    """KL weight. 1 is the true ELBO; smaller values loosen the bound and let z carry more. The paper notes results
-    are sensitive to it; 1 works on every benchmark task here because the factorised decoder cannot model the
-    modes without z, so the latent is not ignored."""
+    prior: Literal["learned", "uniform"] = "learned"
+    """p(z | o) from a network (a conditional VAE, Sohn et al. 2015), or the paper's fixed uniform / N(0, I) p(z)."""
+    beta: float = 0.1
+    """KL weight; 1 is the true ELBO. The paper notes results are sensitive to it. A learned prior still fits the
+    posterior under a small weight (Adam rescales its gradients), so 0.1 keeps z informative at little cost."""
     kl_warmup: float = 0.3
-    """Fraction of training over which the KL weight ramps from 0 to beta. Without it the decoder learns to ignore
-    z before the posterior says anything (posterior collapse) and the head degenerates to the independent one."""
+    """Fraction of training over which the KL weight ramps from 0 to beta, so the posterior becomes informative
+    before the KL pulls it towards the prior."""
     temperature_start: float = 1.0
     """Gumbel-softmax temperature at the start of training."""
     temperature_end: float = 0.5
@@ -46,8 +55,10 @@ class VariationalConfig(IndependentConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.latent not in ("categorical", "gaussian"):
-            raise ValueError(f"latent must be 'categorical' or 'gaussian', got {self.latent!r}")
+        if self.prior not in ("learned", "uniform"):
+            raise ValueError(f"prior must be 'learned' or 'uniform', got {self.prior!r}")
+        if self.latent not in ("auto", "categorical", "gaussian"):
+            raise ValueError(f"latent must be 'auto', 'categorical' or 'gaussian', got {self.latent!r}")
         if self.latent_size < 1:
             raise ValueError(f"latent_size must be >= 1, got {self.latent_size}")
         if not 0 <= self.kl_warmup <= 1:
@@ -66,39 +77,51 @@ class VariationalHead(Head):
     def __init__(self, feature_dim: int, spec: ActionSpec, config: VariationalConfig):
         super().__init__(feature_dim, spec, config)
         self.config: VariationalConfig = config
+        if config.latent == "auto":
+            self.latent = "categorical" if spec.all_categorical else "gaussian"
+        else:
+            self.latent = config.latent
         size = config.latent_size
-        posterior_out = size if config.latent == "categorical" else 2 * size
+        posterior_out = size if self.latent == "categorical" else 2 * size
         self.posterior = mlp([feature_dim + encoding_width(spec), *config.hidden_sizes, posterior_out])
+        self.prior = mlp([feature_dim, *config.hidden_sizes, posterior_out]) if config.prior == "learned" else None
         self.decoder = Factorized(feature_dim + size, spec, config.hidden_sizes, config.num_components)
 
     def _posterior(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.posterior(torch.cat([features, encode_actions(self.spec, actions)], dim=1))
 
-    def _kl(self, posterior: torch.Tensor) -> torch.Tensor:
-        if self.config.latent == "categorical":
-            log_q = F.log_softmax(posterior, dim=-1)
-            return (log_q.exp() * log_q).sum(-1) + math.log(self.config.latent_size)  # KL(q || uniform)
-        mean, log_var = posterior.chunk(2, dim=-1)
-        return 0.5 * (mean**2 + log_var.exp() - 1 - log_var).sum(-1)
+    def _prior(self, features: torch.Tensor) -> torch.Tensor:
+        """Prior parameters in the posterior's layout: logits, or (mean, log_var); fixed ones are zeros."""
+        if self.prior is not None:
+            return self.prior(features)
+        width = self.config.latent_size * (1 if self.latent == "categorical" else 2)
+        return torch.zeros(len(features), width, device=features.device)
+
+    def _kl(self, posterior: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:
+        if self.latent == "categorical":
+            log_q, log_p = F.log_softmax(posterior, dim=-1), F.log_softmax(prior, dim=-1)
+            return (log_q.exp() * (log_q - log_p)).sum(-1)
+        (q_mean, q_log_var), (p_mean, p_log_var) = posterior.chunk(2, dim=-1), prior.chunk(2, dim=-1)
+        return 0.5 * (p_log_var - q_log_var + (q_log_var.exp() + (q_mean - p_mean) ** 2) / p_log_var.exp() - 1).sum(-1)
 
     def loss(self, features, actions, progress):
         cfg = self.config
         posterior = self._posterior(features, actions)
-        if cfg.latent == "categorical":
+        if self.latent == "categorical":
             temperature = cfg.temperature_start * (cfg.temperature_end / cfg.temperature_start) ** progress
             z = F.gumbel_softmax(posterior, tau=temperature, hard=True)
         else:
             mean, log_var = posterior.chunk(2, dim=-1)
             z = mean + (0.5 * log_var).exp() * torch.randn_like(mean)
         nll = -self.decoder.log_prob(torch.cat([features, z], dim=1), actions).mean()
-        kl = self._kl(posterior).mean()
+        kl = self._kl(posterior, self._prior(features)).mean()
         weight = cfg.beta * min(1.0, progress / cfg.kl_warmup) if cfg.kl_warmup > 0 else cfg.beta
         return nll + weight * kl, {"nll": nll.item(), "kl": kl.item(), "kl_weight": weight}
 
     def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """The ELBO per row (beta = 1): a lower bound on log p(a|o), exact in expectation over a categorical z."""
+        """The ELBO per row (with beta = 1): a lower bound on log p(a|o), exact in expectation for a categorical z."""
         posterior = self._posterior(features, actions)
-        if self.config.latent == "categorical":
+        if self.latent == "categorical":
             q = F.softmax(posterior, dim=-1)  # (B, K)
             eye = torch.eye(self.config.latent_size, device=features.device)
             expected = sum(
@@ -111,13 +134,15 @@ class VariationalHead(Head):
             expected = torch.stack(
                 [self.decoder.log_prob(torch.cat([features, mean + (0.5 * log_var).exp() * e], 1), actions) for e in noise]
             ).mean(0)
-        return expected - self._kl(posterior)
+        return expected - self._kl(posterior, self._prior(features))
 
     def sample(self, features, generator=None):
         size, batch = self.config.latent_size, len(features)
-        if self.config.latent == "categorical":
-            index = gumbel((batch, size), generator, features.device).argmax(-1)  # uniform prior
+        prior = self._prior(features)
+        if self.latent == "categorical":
+            index = (prior + gumbel((batch, size), generator, features.device)).argmax(-1)
             z = F.one_hot(index, size).float()
         else:
-            z = normal((batch, size), generator, features.device)
+            mean, log_var = prior.chunk(2, dim=-1)
+            z = mean + (0.5 * log_var).exp() * normal((batch, size), generator, features.device)
         return self.decoder.sample(torch.cat([features, z], dim=1), generator)

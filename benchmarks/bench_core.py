@@ -1,0 +1,96 @@
+"""Inference latency, inference throughput and training throughput of every method, on one CPU thread.
+
+    python benchmarks/bench_core.py [--repeats 200] [--device cpu]
+
+Prints one JSON line per figure. Observations: a 16-dim vector, and the arm tasks' layout (150x150 RGB image,
+end-effector position, gripper state); action: the arm's MultiDiscrete([3, 3, 3, 2]), and a 2-dim Box for the car.
+Targets (issue 2): autoregressive <= 1.3x independent at batch 1; image policy <= 5 ms at batch 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+import stochact
+
+OBSERVATIONS = {
+    "vector": spaces.Box(-1.0, 1.0, (16,), np.float32),
+    "image150+state": spaces.Dict(
+        {
+            "image": spaces.Box(0, 255, (150, 150, 3), np.uint8),
+            "ee_pos": spaces.Box(-1.0, 1.0, (3,), np.float32),
+            "gripper": spaces.Box(0.0, 1.0, (1,), np.float32),
+        }
+    ),
+}
+ACTIONS = {"arm": spaces.MultiDiscrete([3, 3, 3, 2]), "car": spaces.Box(0.0, 1.0, (2,), np.float32)}
+
+
+def batch_of(space: spaces.Space, n: int, rng: np.random.Generator):
+    if isinstance(space, spaces.Dict):
+        return {key: batch_of(sub, n, rng) for key, sub in space.spaces.items()}
+    if isinstance(space, spaces.MultiDiscrete):
+        return rng.integers(0, space.nvec, size=(n, len(space.nvec)))
+    if space.dtype == np.uint8:
+        return rng.integers(0, 256, size=(n, *space.shape), dtype=np.uint8)
+    return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
+
+
+def median_seconds(fn, repeats: int) -> float:
+    for _ in range(max(3, repeats // 10)):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def emit(**record) -> None:
+    print(json.dumps(record), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--train-steps", type=int, default=30)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    device = torch.device(args.device)
+    for obs_name, obs_space in OBSERVATIONS.items():
+        for act_name, act_space in ACTIONS.items():
+            latency_b1: dict[str, float] = {}
+            for method in stochact.methods():
+                if method == "joint" and act_name == "car":
+                    continue
+                policy = stochact.make_policy(method, obs_space, act_space).to(device)
+                one, many = batch_of(obs_space, 1, rng), batch_of(obs_space, 256, rng)
+                generator = torch.Generator(device).manual_seed(0)
+                b1 = median_seconds(lambda: policy.sample(one, generator=generator), args.repeats)
+                b256 = median_seconds(lambda: policy.sample(many, generator=generator), max(10, args.repeats // 20))
+                latency_b1[method] = b1
+                common = {"observation": obs_name, "action": act_name, "method": method, "device": str(device)}
+                emit(figure="latency_batch1_ms", value=round(b1 * 1e3, 3), **common)
+                emit(figure="throughput_batch256_per_s", value=round(256 / b256, 1), **common)
+
+                demos = stochact.Demonstrations(batch_of(obs_space, 512, rng), batch_of(act_space, 512, rng))
+                start = time.perf_counter()
+                stochact.train(policy, demos, steps=args.train_steps, batch_size=64, progress=False)
+                elapsed = time.perf_counter() - start
+                emit(figure="train_samples_per_s", value=round(args.train_steps * 64 / elapsed, 1), **common)
+            ratio = latency_b1["autoregressive"] / latency_b1["independent"]
+            emit(figure="autoregressive_over_independent_batch1", value=round(ratio, 3), observation=obs_name, action=act_name, target="<= 1.3")
+
+
+if __name__ == "__main__":
+    main()
