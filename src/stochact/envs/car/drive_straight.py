@@ -89,6 +89,7 @@ class DriveStraightEnv(CarEnv):
             "is_success": success,
             "failure": failure,
             "mode": self._mode(),
+            "position": np.array([x, y]),
             "distance": float(x),
             "lateral": float(y),
             "heading": float(heading),

@@ -101,6 +101,7 @@ class LineFollowEnv(CarEnv):
             "is_success": bool(success),
             "failure": failure,
             "mode": None,
+            "position": self.car.pose[:2].copy(),
             "progress": self.progress,
             "elapsed": self.elapsed,
             "lost_time": self.lost_time,

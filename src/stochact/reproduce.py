@@ -1,0 +1,320 @@
+"""The paper's experiments in one command: demonstrations -> each method x seed -> evaluation -> report.
+
+For every task it collects the paper's number of demonstrations (10 for the car, 15 for the arm) with a fresh
+set of episode seeds per training seed, trains each method, evaluates it on held-out episode seeds, and writes a
+report folder laid out like the paper's tables, with our 95% intervals beside the paper's figures. Finished cells
+are kept on disk (`cells/<task>/<method>/seed<k>/`) with the configuration that produced them, so a rerun with the
+same configuration resumes instead of recomputing.
+
+The arm tasks run in `obs_mode="state"` by default (object poses instead of the 150x150 camera image): the image
+CNNs need about 20x the training compute, which does not fit the 30-minute budget on two CPU cores.
+`--arm-obs image` runs them from pixels.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import multiprocessing
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+PaperMetric = Literal["success", "time"]
+
+
+@dataclass(frozen=True)
+class TaskSetup:
+    """How the reproduction runs one task, and what the paper measured on it."""
+
+    env_id: str
+    table: str
+    demos: int
+    """Demonstrations per training run (the paper's numbers)."""
+    metric: PaperMetric
+    """The paper's figure: success rate, or mean completion time (s) for line following."""
+    paper: dict[str, float]
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Overrides for `make_policy` (the car uses the paper's FC128-ReLU-FC16 encoder)."""
+
+
+CAR_NETWORK = {"trunk_sizes": (128,), "feature_dim": 16}
+TASKS: dict[str, TaskSetup] = {
+    "DriveStraight": TaskSetup(
+        "stochact/DriveStraight-v0", "I", 10, "success",
+        {"independent": 0.60, "autoregressive": 0.90, "gan": 0.70, "variational": 0.90}, policy_kwargs=CAR_NETWORK,
+    ),
+    "LineFollow": TaskSetup(
+        "stochact/LineFollow-v0", "II", 10, "time",
+        {"independent": 90.28, "autoregressive": 70.28, "gan": 85.1, "variational": 66.9}, policy_kwargs=CAR_NETWORK,
+    ),
+    "Reach": TaskSetup(
+        "stochact/Reach-v0", "III", 15, "success",
+        {"independent": 0.60, "autoregressive": 1.0, "gan": 1.0, "variational": 1.0}, {"obs_mode": "state"},
+    ),
+    "PushPen": TaskSetup(
+        "stochact/PushPen-v0", "III", 15, "success",
+        {"independent": 0.266, "autoregressive": 1.0, "gan": 0.0, "variational": 1.0}, {"obs_mode": "state"},
+    ),
+    "PickPlace": TaskSetup(
+        "stochact/PickPlace-v0", "III", 15, "success",
+        {"independent": 0.20, "autoregressive": 1.0, "gan": 0.0, "variational": 1.0}, {"obs_mode": "state"},
+    ),
+}
+ARM_IMAGE_KWARGS = {"obs_mode": "image", "image_size": 64}
+
+
+@dataclass
+class ReproduceConfig:
+    """One reproduction run. `quick` replaces the budgets by small ones (about 5 minutes on 2 cores)."""
+
+    tasks: tuple[str, ...] = tuple(TASKS)
+    methods: tuple[str, ...] = ("independent", "autoregressive", "gan", "variational")
+    seeds: int = 3
+    """Training seeds per (task, method); each also draws its own demonstrations."""
+    episodes: int = 50
+    """Evaluation episodes per seed."""
+    steps: int = 3000
+    """Adam steps per training run (batch 64)."""
+    quick: bool = False
+    out: Path = Path("runs/reproduce")
+    workers: int = 0
+    """Cells run in parallel processes; 0 = one per CPU core, 1 = in this process."""
+    arm_obs: Literal["state", "image"] = "state"
+    fidelity: bool = True
+    """Measure the joint distance to the demonstrator on visited states (skipped in quick mode)."""
+
+    def __post_init__(self) -> None:
+        from stochact import methods
+
+        unknown = [t for t in self.tasks if t not in TASKS]
+        if unknown:
+            raise ValueError(f"unknown task(s) {unknown}; known tasks: {', '.join(TASKS)}")
+        unknown = [m for m in self.methods if m not in methods()]
+        if unknown:
+            raise ValueError(f"unknown method(s) {unknown}; known methods: {', '.join(methods())}")
+        if not self.tasks or not self.methods:
+            raise ValueError("need at least one task and one method")
+        if self.seeds < 1 or self.episodes < 1 or self.steps < 1 or self.workers < 0:
+            raise ValueError(
+                f"need seeds, episodes, steps >= 1 and workers >= 0; got {self.seeds}, {self.episodes}, {self.steps}, {self.workers}"
+            )
+        if self.arm_obs not in ("state", "image"):
+            raise ValueError(f"arm_obs must be 'state' or 'image', got {self.arm_obs!r}")
+        if self.quick:
+            self.seeds, self.episodes, self.steps, self.fidelity = 1, min(self.episodes, 20), min(self.steps, 1000), False
+        self.out = Path(self.out)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One (task, method, seed) training and evaluation run; `key` is what makes a stored result reusable."""
+
+    task: str
+    method: str
+    seed: int
+    env_id: str
+    env_kwargs: dict[str, Any]
+    policy_kwargs: dict[str, Any]
+    demos: int
+    steps: int
+    episodes: int
+    fidelity: bool
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}/{self.method}/seed{self.seed}"
+
+    @property
+    def demo_seed(self) -> int:
+        """First episode seed of this seed's demonstrations; evaluation uses `eval_seed`, far from any of them."""
+        return 1000 * (self.seed + 1)
+
+    @property
+    def eval_seed(self) -> int:
+        return 100_000 + 1000 * self.seed
+
+    def key(self) -> dict[str, Any]:
+        from stochact import __version__
+
+        return {**dataclasses.asdict(self), "stochact_version": __version__}
+
+
+def task_env_kwargs(config: ReproduceConfig, setup: TaskSetup) -> dict[str, Any]:
+    if config.arm_obs == "image" and "obs_mode" in setup.env_kwargs:
+        return {**setup.env_kwargs, **ARM_IMAGE_KWARGS}
+    return dict(setup.env_kwargs)
+
+
+def plan(config: ReproduceConfig) -> list[Cell]:
+    return [
+        Cell(
+            task, method, seed, TASKS[task].env_id, task_env_kwargs(config, TASKS[task]), dict(TASKS[task].policy_kwargs),
+            TASKS[task].demos, config.steps, config.episodes, config.fidelity,
+        )
+        for task in config.tasks
+        for method in config.methods
+        for seed in range(config.seeds)
+    ]
+
+
+def _json(value: Any) -> Any:
+    """JSON-normalised copy (tuples -> lists), so stored keys compare equal to fresh ones."""
+    return json.loads(json.dumps(value))
+
+
+def dataset_path(out: Path, cell: Cell) -> Path:
+    return out / "data" / f"{cell.task}-seed{cell.seed}.hdf5"
+
+
+def ensure_dataset(out: Path, cell: Cell) -> Path:
+    """Collect this seed's demonstrations unless the same ones are already on disk."""
+    from stochact.data.collect import collect
+
+    path = dataset_path(out, cell)
+    key = {"env_id": cell.env_id, "env_kwargs": cell.env_kwargs, "demos": cell.demos, "seed": cell.demo_seed}
+    key_path = path.with_suffix(".json")
+    if path.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == _json(key):
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)
+    collect(cell.env_id, cell.demos, seed=cell.demo_seed, out=path, env_kwargs=cell.env_kwargs, progress=False, require_success=True)
+    key_path.write_text(json.dumps(key, indent=2))
+    return path
+
+
+def cell_dir(out: Path, cell: Cell) -> Path:
+    return out / "cells" / cell.task / cell.method / f"seed{cell.seed}"
+
+
+def finished(out: Path, cell: Cell) -> bool:
+    directory = cell_dir(out, cell)
+    key_path, eval_path = directory / "cell.json", directory / "eval.json"
+    return key_path.is_file() and eval_path.is_file() and json.loads(key_path.read_text()) == _json(cell.key())
+
+
+def run_cell(out: Path, cell: Cell, dataset: Path) -> dict[str, Any]:
+    """Train and evaluate one cell; writes policy/, metrics.jsonl, eval.json and cell.json (last, as the marker)."""
+    import torch
+
+    import stochact
+    from stochact.data.hdf5 import load_demonstrations
+    from stochact.evaluate import FidelityConfig, evaluate
+
+    torch.set_num_threads(1)
+    directory = cell_dir(out, cell)
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "cell.json").unlink(missing_ok=True)
+    start = time.perf_counter()
+    demos, info = load_demonstrations(dataset)
+    policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, **cell.policy_kwargs)
+    stochact.train(policy, demos, steps=cell.steps, seed=cell.seed, log_path=directory / "metrics.jsonl", progress=False)
+    train_s = time.perf_counter() - start
+    policy.save(directory / "policy")
+    result = evaluate(
+        policy, cell.env_id, cell.env_kwargs, episodes=cell.episodes, seed=cell.eval_seed, num_envs=1,
+        fidelity=FidelityConfig() if cell.fidelity else None,
+    )
+    record = {**result.to_dict(), "train_seconds": train_s, "seconds": time.perf_counter() - start, "samples": len(demos)}
+    (directory / "eval.json").write_text(json.dumps(record, indent=2))
+    (directory / "cell.json").write_text(json.dumps(cell.key(), indent=2))
+    return record
+
+
+def load_cell(out: Path, cell: Cell) -> dict[str, Any]:
+    return json.loads((cell_dir(out, cell) / "eval.json").read_text())
+
+
+def _format_duration(seconds: float) -> str:
+    minutes, secs = divmod(int(round(seconds)), 60)
+    return f"{minutes}m{secs:02d}s"
+
+
+def run(config: ReproduceConfig, log=print) -> dict[str, Any]:
+    """Run (or resume) every cell, then write the report; returns the results dict saved as results.json."""
+    from stochact.analysis.stochasticity import analyze
+    from stochact.data.hdf5 import load_demonstrations
+    from stochact.report import write_report
+
+    from stochact.cli import _writable_dir
+
+    out = _writable_dir(config.out)
+    cells = plan(config)
+    start = time.perf_counter()
+    todo = [c for c in cells if not finished(out, c)]
+    log(f"{len(cells)} cells ({len(cells) - len(todo)} already finished in {out}), {len(todo)} to run")
+
+    datasets = {(c.task, c.seed): ensure_dataset(out, c) for c in cells}
+    analyses = {}
+    for task in config.tasks:
+        demos, info = load_demonstrations(datasets[(task, 0)])
+        report = analyze(demos, out / "analysis" / task, action_space=info.action_space, episode_index=info.episode_index())
+        analyses[task] = report.to_dict()
+
+    workers = config.workers or os.cpu_count() or 1
+    durations: list[float] = []
+
+    def progress(done_cell: Cell, record: dict[str, Any]) -> None:
+        durations.append(record["seconds"])
+        left = len(todo) - len(durations)
+        eta = np.mean(durations) * left / min(workers, max(left, 1)) if left else 0.0
+        log(
+            f"[{len(durations)}/{len(todo)}] {done_cell.name}: success {record['success_rate']:.0%} "
+            f"({record['seconds']:.0f} s) | elapsed {_format_duration(time.perf_counter() - start)}, ETA {_format_duration(eta)}"
+        )
+
+    if workers == 1 or len(todo) <= 1:
+        for cell in todo:
+            log(f"running {cell.name}")
+            progress(cell, run_cell(out, cell, datasets[(cell.task, cell.seed)]))
+    else:
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = {pool.submit(run_cell, out, c, datasets[(c.task, c.seed)]): c for c in todo}
+            log(f"running {len(todo)} cells on {workers} processes")
+            for future in concurrent.futures.as_completed(futures):
+                progress(futures[future], future.result())
+
+    results = {
+        "config": _json({k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(config).items()}),
+        "seconds": time.perf_counter() - start,
+        "cells": [{"cell": _json(c.key()), "result": load_cell(out, c)} for c in cells],
+        "analysis": analyses,
+    }
+    summary = write_report(out, results, TASKS)
+    log(summary)
+    return results
+
+
+def register(app) -> None:
+    """Add `stochact reproduce` to the CLI."""
+    import typer
+
+    @app.command()
+    def reproduce(
+        tasks: str = typer.Option(",".join(TASKS), help="Comma-separated tasks: " + ", ".join(TASKS)),
+        methods: str = typer.Option("independent,autoregressive,gan,variational", help="Comma-separated methods."),
+        seeds: int = typer.Option(3, min=1, help="Training seeds per task and method."),
+        episodes: int = typer.Option(50, min=1, help="Evaluation episodes per seed."),
+        steps: int = typer.Option(3000, min=1, help="Training steps per run."),
+        quick: bool = typer.Option(False, "--quick", help="1 seed, 20 episodes, 1000 steps, no fidelity pass (~5 min)."),
+        out: Path = typer.Option(Path("runs/reproduce"), help="Report folder (resumes finished cells)."),
+        workers: int = typer.Option(0, min=0, help="Parallel processes; 0 = one per CPU core."),
+        arm_obs: str = typer.Option("state", help="Arm observations: state (object poses) or image (64x64 camera)."),
+    ) -> None:
+        """Reproduce the paper's tables: collect, train every method with every seed, evaluate, report."""
+        from stochact.cli import _one_line_errors
+
+        with _one_line_errors():
+            config = ReproduceConfig(
+                tuple(t.strip() for t in tasks.split(",") if t.strip()),
+                tuple(m.strip() for m in methods.split(",") if m.strip()),
+                seeds, episodes, steps, quick, out, workers, arm_obs,  # type: ignore[arg-type]
+            )
+            run(config, log=typer.echo)
