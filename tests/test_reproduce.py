@@ -1,0 +1,57 @@
+"""End to end on a tiny configuration: collect -> train -> evaluate -> report, then resume."""
+
+import json
+
+from typer.testing import CliRunner
+
+from stochact.cli import app
+from stochact.reproduce import ReproduceConfig, cell_dir, plan, run
+
+TINY = dict(tasks=("DriveStraight",), methods=("independent", "autoregressive"), seeds=1, episodes=2, steps=20, workers=1)
+
+
+def test_reproduce_writes_the_report_and_resumes(tmp_path):
+    logs: list[str] = []
+    results = run(ReproduceConfig(**TINY, out=tmp_path), log=logs.append)
+    report = (tmp_path / "report.md").read_text()
+    assert "Table I: driving the RC car straight" in report
+    assert "| autoregressive | 90.0% |" in report  # the paper's figure beside ours
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert {c["cell"]["method"] for c in saved["cells"]} == {"independent", "autoregressive"}
+    assert saved["table"]["DriveStraight"]["independent"]["episodes"] == 2
+    assert (tmp_path / "success.png").stat().st_size > 0
+    assert (tmp_path / "paths_DriveStraight.png").stat().st_size > 0
+    assert list((tmp_path / "analysis" / "DriveStraight").glob("*.png"))
+    assert results["analysis"]["DriveStraight"]["verdict"]
+
+    cell = plan(ReproduceConfig(**TINY, out=tmp_path))[0]
+    stamp = (cell_dir(tmp_path, cell) / "eval.json").stat().st_mtime_ns
+    logs.clear()
+    run(ReproduceConfig(**TINY, out=tmp_path), log=logs.append)
+    assert "2 already finished" in logs[0] and "0 to run" in logs[0]
+    assert (cell_dir(tmp_path, cell) / "eval.json").stat().st_mtime_ns == stamp
+
+    logs.clear()
+    run(ReproduceConfig(**{**TINY, "steps": 21}, out=tmp_path), log=logs.append)
+    assert "0 already finished" in logs[0]  # a different configuration is recomputed, not reused
+
+
+def test_quick_mode_shrinks_the_budget():
+    config = ReproduceConfig(quick=True)
+    assert (config.seeds, config.episodes, config.steps, config.fidelity) == (1, 20, 1000, False)
+    assert config.tasks == ("DriveStraight", "LineFollow", "Reach", "PushPen", "PickPlace")
+
+
+def test_bad_input_is_one_line_and_non_zero(tmp_path):
+    runner = CliRunner()
+    for args, message in [
+        (["--tasks", "Juggle"], "unknown task(s) ['Juggle']"),
+        (["--methods", "diffusion"], "unknown method(s) ['diffusion']"),
+    ]:
+        result = runner.invoke(app, ["reproduce", *args, "--out", str(tmp_path / "r")])
+        assert result.exit_code == 1
+        assert message in result.output and "Traceback" not in result.output
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    result = runner.invoke(app, ["reproduce", "--quick", "--out", str(blocker / "sub")])
+    assert result.exit_code == 1 and "cannot write to output folder" in result.output
