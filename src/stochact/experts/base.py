@@ -1,9 +1,10 @@
 """The demonstrator interface shared by every task's scripted expert.
 
-A demonstrator reads the simulator state of the env it is bound to (never only the observation) and
-is Markov in that state: its next action is a function of the state and fresh randomness. That makes
-`action_distribution()` exact for discrete tasks and lets evaluation ask the expert what it would do
-in states that a learned policy visits.
+A demonstrator reads the simulator state of the env it is bound to (never only the observation). The arm
+demonstrators are Markov in that state: the next action is a function of the state and fresh randomness, which
+makes `action_distribution()` exact and lets evaluation ask what the expert would do in states a learned policy
+visits. The car demonstrators also keep a per-episode style (speed, how eagerly they correct), like the different
+people who drove the real car; their `sample(n)` draws a fresh style per row, i.e. the spread across demonstrations.
 """
 
 from __future__ import annotations
