@@ -8,10 +8,10 @@ import gymnasium
 # 5 Hz control, as in the paper; episode limits sized so the demonstrators finish with room to spare.
 _TASKS = {
     "stochact/Reach-v0": ("stochact.envs.arm.reach:ReachEnv", 60),
-    "stochact/PushPen-v0": ("stochact.envs.arm.push_pen:PushPenEnv", 100),
+    "stochact/PushPen-v0": ("stochact.envs.arm.push_pen:PushPenEnv", 120),
     "stochact/PickPlace-v0": ("stochact.envs.arm.pick_place:PickPlaceEnv", 120),
     "stochact/DriveStraight-v0": ("stochact.envs.car.drive_straight:DriveStraightEnv", 150),
-    "stochact/LineFollow-v0": ("stochact.envs.car.line_follow:LineFollowEnv", 900),
+    "stochact/LineFollow-v0": ("stochact.envs.car.line_follow:LineFollowEnv", 600),
 }
 
 for _env_id, (_entry_point, _max_steps) in _TASKS.items():
