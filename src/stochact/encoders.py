@@ -31,6 +31,10 @@ class EncoderConfig:
     """Channels of the stride-2 conv layers per image; four layers take 150x150 down to 10x10."""
     image_features: int = 128
     """Width of each image's embedding after the CNN."""
+    min_obs_std: float = 0.01
+    """Floor on the std that standardises each vector entry, in the observation's units (0.01 = 1 cm for the arm's
+    metres). An entry that barely varies in the demonstrations (a block that jitters by 1.5 mm) would otherwise be
+    blown up into unit-variance noise that a policy trained on a few hundred samples overfits to."""
     random_shift: int = 0
     """Pixels of random-shift augmentation during training (DrQ uses 4 at 84x84); 0 disables it."""
 
@@ -43,6 +47,8 @@ class EncoderConfig:
             raise ValueError(f"trunk_sizes must be positive, got {self.trunk_sizes}")
         if not self.cnn_channels or any(c < 1 for c in self.cnn_channels):
             raise ValueError(f"cnn_channels must be a non-empty tuple of positive ints, got {self.cnn_channels}")
+        if self.min_obs_std < 0:
+            raise ValueError(f"min_obs_std must be >= 0, got {self.min_obs_std}")
         if self.random_shift < 0:
             raise ValueError(f"random_shift must be >= 0 pixels, got {self.random_shift}")
 
@@ -108,10 +114,10 @@ class ObservationEncoder(nn.Module):
         self.feature_dim = config.feature_dim
 
     def fit_normalization(self, vectors: torch.Tensor) -> None:
-        """Standardise vector inputs with the demonstrations' statistics (constant entries keep std 1)."""
+        """Standardise vector inputs with the demonstrations' statistics (std floored at `min_obs_std`)."""
         if vectors.shape[1] == 0:
             return
-        std = vectors.std(dim=0, unbiased=False)
+        std = vectors.std(dim=0, unbiased=False).clamp_min(self.config.min_obs_std)
         self.obs_mean.copy_(vectors.mean(dim=0))
         self.obs_std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 

@@ -33,7 +33,8 @@ class PickPlaceEnv(ArmEnv):
 
     ## Observation Space
     `Dict`: `image` (S, S, 3) uint8 top view, or with `obs_mode="state"` `object_state` float32 (5,)
-    = cuboid centre (x, y, z), target centre (x, y) (m); `ee_pos` float32 (3,); `gripper` (1,).
+    = cuboid centre (x, y, z) and target centre (x, y) relative to the tool (m); `ee_pos` float32 (3,);
+    `gripper` (1,).
 
     ## Rewards
     1 on the step the cuboid rests released inside the hollow, else 0.
@@ -95,7 +96,8 @@ class PickPlaceEnv(ArmEnv):
         )
 
     def _object_state(self) -> np.ndarray:
-        return np.concatenate([self.cube_pos, self.target])
+        tool = self.ee_pos  # relative to the tool, as Fetch's object_rel_pos
+        return np.concatenate([self.cube_pos - tool, self.target - tool[:2]])
 
     def _evaluate(self) -> tuple[bool, str | None]:
         pos = self.cube_pos

@@ -34,7 +34,8 @@ class PushPenEnv(ArmEnv):
 
     ## Observation Space
     `Dict`: `image` (S, S, 3) uint8 top view, or with `obs_mode="state"` `object_state` float32 (6,)
-    = pen centre (x, y), (cos, sin) of the pen's yaw, pen start (x, y) (m); `ee_pos` float32 (3,);
+    = pen centre relative to the tool (x, y), (cos, sin) of the pen's yaw, the pen's travel from its
+    start (x, y) (m); `ee_pos` float32 (3,);
     `gripper` float32 (1,).
 
     ## Rewards
@@ -92,7 +93,8 @@ class PushPenEnv(ArmEnv):
 
     def _object_state(self) -> np.ndarray:
         xy, yaw = self.pen_pose
-        return np.concatenate([xy, [np.cos(yaw), np.sin(yaw)], self.pen_start])
+        # Relative to the tool (as Fetch's object_rel_pos), and the pen's travel so far.
+        return np.concatenate([xy - self.ee_pos[:2], [np.cos(yaw), np.sin(yaw)], xy - self.pen_start])
 
     def _after_substeps(self) -> None:
         if self.mode is None and self.geom_contact(self.tool_geoms, self.pen_geoms):

@@ -42,7 +42,8 @@ class ReachEnv(ArmEnv):
 
     ## Observation Space
     `Dict`: `image` (S, S, 3) uint8 from the top camera, or with `obs_mode="state"`
-    `object_state` float32 (8,) = target (x, y) then the three blocks' centres (x, y), m;
+    `object_state` float32 (8,) = target (x, y) then the three blocks' centres (x, y), relative to
+    the tool (object - tool), m;
     `ee_pos` float32 (3,) tool position (m); `gripper` float32 (1,) 0 open / 1 closed.
 
     ## Rewards
@@ -95,7 +96,8 @@ class ReachEnv(ArmEnv):
         self._touched = False
 
     def _object_state(self) -> np.ndarray:
-        return np.concatenate([self.target[:2], self.block_centers.ravel()])
+        tool = self.ee_pos[:2]  # relative to the tool, as Fetch's object_rel_pos: decisions depend on offsets
+        return np.concatenate([self.target[:2] - tool, (self.block_centers - tool).ravel()])
 
     def _after_substeps(self) -> None:
         if not self._touched and self.geom_contact(self.tool_geoms, self.block_geoms):
