@@ -5,6 +5,8 @@
 Prints one JSON line per figure. Observations: a 16-dim vector, and the arm tasks' layout (150x150 RGB image,
 end-effector position, gripper state); action: the arm's MultiDiscrete([3, 3, 3, 2]), and a 2-dim Box for the car.
 Targets (issue 2): autoregressive <= 1.3x independent at batch 1; image policy <= 5 ms at batch 1.
+`sample_many64_ms` is 64 draws for one observation with `Policy.sample_many` (encoded once), beside `sample` on 64
+copies of it.
 """
 
 from __future__ import annotations
@@ -78,10 +80,15 @@ def main() -> None:
                 generator = torch.Generator(device).manual_seed(0)
                 b1 = median_seconds(lambda: policy.sample(one, generator=generator), args.repeats)
                 b256 = median_seconds(lambda: policy.sample(many, generator=generator), max(10, args.repeats // 20))
+                # Evaluation's fidelity pass: 64 draws for one observation, encoded once vs as 64 copies.
+                copies = {k: np.repeat(v, 64, axis=0) for k, v in one.items()} if isinstance(one, dict) else np.repeat(one, 64, axis=0)
+                many = median_seconds(lambda: policy.sample_many(one, 64, generator=generator), max(10, args.repeats // 10))
+                repeated = median_seconds(lambda: policy.sample(copies, generator=generator), max(10, args.repeats // 10))
                 latency_b1[method] = b1
                 common = {"observation": obs_name, "action": act_name, "method": method, "device": str(device)}
                 emit(figure="latency_batch1_ms", value=round(b1 * 1e3, 3), **common)
                 emit(figure="throughput_batch256_per_s", value=round(256 / b256, 1), **common)
+                emit(figure="sample_many64_ms", value=round(many * 1e3, 3), sample_on_64_copies_ms=round(repeated * 1e3, 3), **common)
 
                 demos = stochact.Demonstrations(batch_of(obs_space, 512, rng), batch_of(act_space, 512, rng))
                 start = time.perf_counter()

@@ -87,6 +87,33 @@ class Policy(nn.Module):
         return self.action_spec.from_model(values.cpu().numpy())
 
     @torch.inference_mode()
+    def sample_many(self, observations: Observation, n: int, generator: torch.Generator | None = None) -> np.ndarray:
+        """`n` actions per observation: (B, n, *action shape) for a batch, (n, *action shape) for one unbatched
+        observation (what evaluation's fidelity pass passes).
+
+        Each observation is encoded once and its features repeated n times for the head, so n draws from one image
+        cost one CNN pass. Same distribution as `sample` on n copies of the observation.
+        """
+        if n < 1:
+            raise ValueError(f"n must be a positive number of samples, got {n}")
+        single = self._is_unbatched(observations)
+        if single:
+            observations = _add_batch_axis(observations)
+        features = self.encoder(self.observation_tensors(observations))  # (B, F)
+        repeated = features.repeat_interleave(n, dim=0)  # (B * n, F); row b * n + i belongs to observation b
+        values = self.head.sample(repeated, generator) * self.action_std + self.action_mean
+        actions = self.action_spec.from_model(values.cpu().numpy())  # (B * n, ...)
+        actions = actions.reshape(len(features), n, *actions.shape[1:])
+        return actions[0] if single else actions
+
+    def _is_unbatched(self, observations: Observation) -> bool:
+        """True when `observations` has exactly the observation space's shape (no leading batch axis)."""
+        if isinstance(self.observation_space, spaces.Dict) and isinstance(observations, dict):
+            key = next(iter(self.observation_space.spaces))
+            return np.shape(observations[key]) == self.observation_space[key].shape
+        return np.shape(observations) == self.observation_space.shape
+
+    @torch.inference_mode()
     def log_prob(self, observations: Observation, actions: Any) -> np.ndarray:
         """log p(a|o) per row where the head makes it tractable; the ELBO (a lower bound) for `variational`.
 
@@ -129,6 +156,12 @@ class Policy(nn.Module):
                 if os.path.exists(tmp):
                     os.unlink(tmp)
         return directory
+
+
+def _add_batch_axis(observations: Observation) -> Observation:
+    if isinstance(observations, dict):
+        return {key: np.asarray(value)[None] for key, value in observations.items()}
+    return np.asarray(observations)[None]
 
 
 def _build_config(config_type: type, values: dict[str, Any], what: str):

@@ -1,9 +1,16 @@
 """p(a|o) = prod_i p(a_i | a_<i, o), PixelCNN-style (the paper's Eq. 4).
 
-Training feeds the expert's earlier dimensions (teacher forcing), so every dimension's loss is computed in one
-pass. Sampling goes one dimension after another, but only a small per-dimension MLP runs sequentially: the encoder
-and every dimension's feature projection run once per observation (one matmul), which keeps inference close to
-the independent head's cost.
+Each dimension k has its own MLP whose first layer reads the features and the encoding (one-hot or value) of the
+dimensions generated before it. That first layer is one masked, MADE-style matrix (Germain et al. 2015) over
+[features, action encoding]: the block from dimension j's encoding to dimension k's units is zero unless j < k. The
+D per-dimension MLPs' later layers are stacked into (D, in, out) tensors, so teacher forcing is one batched matmul
+per layer, and a sampling step is `addmm` on a (in, out) slice, the fastest layout at batch 1.
+
+Training feeds the expert's earlier dimensions (teacher forcing), so every dimension's loss comes from one pass.
+Sampling goes one dimension after another, but cheaply, because at batch 1 the cost is the number of ops, not
+their size (issue 2): the features' projection for every dimension is one matmul, all noise is one draw, and once
+dimension j is sampled its encoding's contribution to every later dimension is added with one row look-up (one-hot
+times a matrix is a row), so dimension k costs its own MLP and about three ops more.
 """
 
 from __future__ import annotations
@@ -14,9 +21,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from stochact.encoders import mlp
 from stochact.heads.base import Head
-from stochact.heads.distributions import dim_log_prob, dim_sample, param_size
+from stochact.heads.distributions import dim_log_prob, draw_noise, param_size, sample_with_noise
 from stochact.heads.independent import IndependentConfig
 from stochact.spaces import ActionSpec
 
@@ -41,37 +47,58 @@ class AutoregressiveHead(Head):
         if sorted(order) != list(range(len(spec))):
             raise ValueError(f"order must be a permutation of 0..{len(spec) - 1}, got {order}")
         self.order = order
-        dims = [spec.dims[i] for i in order]
-        widths = [d.size if d.kind == "categorical" else 1 for d in dims]
-        hidden = config.hidden_sizes[0]
-        self.hidden = hidden
-        # Layer 1 of every dimension's MLP, split into a feature part (computed once) and a previous-actions part.
-        self.from_features = nn.Linear(feature_dim, hidden * len(dims))
-        self.from_previous = nn.ModuleList(
-            [nn.Linear(sum(widths[:k]), hidden, bias=False) for k in range(1, len(dims))]
-        )
-        self.outputs = nn.ModuleList(
-            [mlp([hidden, *config.hidden_sizes[1:], param_size(d, config.num_components)]) for d in dims]
-        )
-        self.dims = dims
+        self.dims = [spec.dims[i] for i in order]
+        self.widths = [d.size if d.kind == "categorical" else 1 for d in self.dims]  # encoding width per dimension
+        self.offsets = [feature_dim + sum(self.widths[:k]) for k in range(len(self.dims))]  # first row of each
+        self.sizes = [param_size(d, config.num_components) for d in self.dims]
+        self.num_components = config.num_components
+        self.feature_dim, self.hidden = feature_dim, config.hidden_sizes[0]
+        num_dims, width, hidden = len(self.dims), sum(self.widths), config.hidden_sizes[0]
 
-    def _encode(self, k: int, value: torch.Tensor) -> torch.Tensor:
-        """The network input for the value of the k-th generated dimension, (B,) -> (B, width)."""
-        dim = self.dims[k]
-        return F.one_hot(value.long(), dim.size).float() if dim.kind == "categorical" else value.unsqueeze(-1)
+        # Layer 1, rows [features; encoding of every dimension], columns D blocks of `hidden` units, masked.
+        mask = torch.zeros(feature_dim + width, num_dims, hidden)
+        self.first_weight = nn.Parameter(torch.zeros(feature_dim + width, num_dims * hidden))
+        self.first_bias = nn.Parameter(torch.zeros(num_dims * hidden))
+        for k in range(num_dims):
+            fan_in = self.offsets[k]  # the features and dimensions 0..k-1
+            mask[:fan_in, k] = 1.0
+            block = slice(k * hidden, (k + 1) * hidden)
+            _linear_init(self.first_weight.data[:fan_in, block], self.first_bias.data[block], fan_in)
+        self.register_buffer("mask", mask.view(feature_dim + width, num_dims * hidden), persistent=False)
 
-    def _params(self, k: int, projected: torch.Tensor, previous: list[torch.Tensor]) -> torch.Tensor:
-        pre = projected[:, k * self.hidden : (k + 1) * self.hidden]
-        if k > 0:
-            pre = pre + self.from_previous[k - 1](torch.cat(previous, dim=1))
-        return self.outputs[k](F.relu(pre))
+        # Layers 2.. of the D MLPs, stacked; the output layer is padded to the widest dimension's parameter count
+        # (padding columns are never read, so they get no gradient).
+        sizes = [*config.hidden_sizes, max(self.sizes)]
+        self.weights = nn.ParameterList([nn.Parameter(torch.empty(num_dims, i, o)) for i, o in zip(sizes, sizes[1:])])
+        self.biases = nn.ParameterList([nn.Parameter(torch.empty(num_dims, o)) for o in sizes[1:]])
+        for weight, bias in zip(self.weights, self.biases):
+            for k in range(num_dims):
+                _linear_init(weight.data[k], bias.data[k], weight.shape[1])
+
+        identity = list(order) == sorted(order)
+        inverse = torch.tensor([order.index(i) for i in range(num_dims)])
+        self.register_buffer("inverse_order", None if identity else inverse, persistent=False)
+
+    def _encode(self, ordered: torch.Tensor) -> torch.Tensor:
+        """Actions in generation order as network input, one-hot or value per dimension: (B, D) -> (B, E)."""
+        parts = [
+            F.one_hot(ordered[:, k].long(), d.size).float() if d.kind == "categorical" else ordered[:, k : k + 1]
+            for k, d in enumerate(self.dims)
+        ]
+        return torch.cat(parts, dim=1)
 
     def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        projected = self.from_features(features)  # (B, D * hidden)
         ordered = actions[:, list(self.order)]
-        previous = [self._encode(k, ordered[:, k]) for k in range(len(self.dims))]  # teacher forcing
+        # Teacher forcing: every dimension's first layer from the features and the expert's earlier dimensions.
+        inputs = torch.cat([features, self._encode(ordered)], dim=1)  # (B, F + E)
+        pre = torch.addmm(self.first_bias, inputs, self.first_weight * self.mask)  # (B, D * hidden)
+        h = F.relu(pre.view(len(pre), len(self.dims), self.hidden)).transpose(0, 1)  # (D, B, hidden)
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            h = torch.baddbmm(bias.unsqueeze(1), h, weight)  # (D, B, out)
+            if i < len(self.weights) - 1:
+                h = F.relu(h)
         return sum(
-            dim_log_prob(d, self._params(k, projected, previous[:k]), ordered[:, k]) for k, d in enumerate(self.dims)
+            dim_log_prob(d, h[k, :, : self.sizes[k]], ordered[:, k]) for k, d in enumerate(self.dims)
         )
 
     def loss(self, features, actions, progress):
@@ -79,13 +106,37 @@ class AutoregressiveHead(Head):
         return nll, {"nll": nll.item()}
 
     def sample(self, features, generator=None):
-        projected = self.from_features(features)
-        previous: list[torch.Tensor] = []
-        ordered: list[torch.Tensor] = []
+        batch, num_dims, last = len(features), len(self.dims), len(self.weights) - 1
+        gumbels, normals = draw_noise(self.dims, self.num_components, batch, generator, features.device)
+        normals = iter(normals)
+        first = self.first_weight
+        # Mask-free: the unmasked entries of a row only reach the blocks of dimensions already sampled.
+        pre = torch.addmm(self.first_bias, features, first[: self.feature_dim])  # (B, D * hidden), updated in place
+        blocks = pre.view(batch, num_dims, self.hidden).unbind(1)  # D x (B, hidden), views into `pre`
+        # Per dimension, its (weight (in, out), bias) for layers 2..: unbinding once is cheaper than indexing per step.
+        layers = list(zip(*[zip(w.unbind(0), b.unbind(0)) for w, b in zip(self.weights, self.biases)]))
+        values = []
         for k, dim in enumerate(self.dims):
-            value = dim_sample(dim, self._params(k, projected, previous), generator)
-            ordered.append(value)
-            previous.append(self._encode(k, value))
-        out = torch.empty(len(features), len(self.dims), device=features.device)
-        out[:, list(self.order)] = torch.stack(ordered, dim=1)
-        return out
+            h = blocks[k].relu()
+            for i, (weight, bias) in enumerate(layers[k]):
+                h = torch.addmm(bias, h, weight)
+                if i < last:
+                    h = h.relu_()
+            if self.sizes[k] < h.shape[1]:
+                h = h[:, : self.sizes[k]]  # drop the output layer's padding
+            value = sample_with_noise(dim, h, gumbels[k], None if dim.kind == "categorical" else next(normals))
+            values.append(value)
+            if k < num_dims - 1:  # add the sampled dimension's encoding @ its rows to later dimensions' layer 1
+                if dim.kind == "categorical":
+                    pre.add_(first.index_select(0, value + self.offsets[k]))  # one-hot @ rows = one row, (B, D*hidden)
+                else:
+                    pre.addmm_(value.unsqueeze(1), first[self.offsets[k] : self.offsets[k] + 1])  # (B, 1) @ (1, D*hidden)
+        out = torch.stack(values, dim=1).float()  # (B, D) in generation order
+        return out if self.inverse_order is None else out.index_select(1, self.inverse_order)
+
+
+def _linear_init(weight: torch.Tensor, bias: torch.Tensor, fan_in: int) -> None:
+    """nn.Linear's default initialisation, U(-1/sqrt(fan_in), 1/sqrt(fan_in)), in place."""
+    bound = fan_in**-0.5
+    nn.init.uniform_(weight, -bound, bound)
+    nn.init.uniform_(bias, -bound, bound)

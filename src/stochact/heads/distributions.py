@@ -64,6 +64,50 @@ def dim_sample(dim: ActionDim, params: torch.Tensor, generator: torch.Generator 
     return mu + sigma * normal((len(params),), generator, device)
 
 
+# At batch 1 much of sampling's cost is per-op overhead rather than arithmetic (issue 2), so the fast paths below
+# draw every dimension's noise in one `uniform` call and transform it with a handful of in-place ops.
+
+
+def noise_widths(dims: list[ActionDim], num_components: int) -> list[int]:
+    """Gumbel columns per dimension: its categories, or its mixture components (plus one N(0, 1) draw each)."""
+    return [d.size if d.kind == "categorical" else num_components for d in dims]
+
+
+def draw_noise(
+    dims: list[ActionDim], num_components: int, batch: int, generator: torch.Generator | None, device: torch.device
+) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
+    """All the noise `sample_with_noise` needs for `dims`, from ONE uniform draw.
+
+    Returns per-dimension Gumbel noise, each (B, width), and N(0, 1) noise, (B,) for each continuous dimension in
+    order (an empty tuple when there is none).
+    """
+    widths = noise_widths(dims, num_components)
+    num_normal = sum(d.kind != "categorical" for d in dims)
+    u = uniform((batch, sum(widths) + 2 * num_normal), generator, device)  # (B, G + 2N)
+    g = u[:, : sum(widths)] if num_normal else u
+    g = g.clamp_(1e-10, 1.0 - 1e-7).log_().neg_().log_().neg_()  # Gumbel(0, 1), in place
+    if not num_normal:
+        return g.split(widths, dim=1), ()
+    # Box-Muller, as in `normal`: sqrt(-2 log u1) * cos(2 pi u2).
+    radius = u[:, sum(widths) : sum(widths) + num_normal].clamp_min(1e-10).log_().mul_(-2.0).sqrt_()  # (B, N)
+    angle = u[:, sum(widths) + num_normal :].mul(2 * math.pi).cos_()  # (B, N)
+    return g.split(widths, dim=1), radius.mul_(angle).unbind(1)
+
+
+def sample_with_noise(dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: torch.Tensor | None) -> torch.Tensor:
+    """`dim_sample` with the noise given: Gumbel `g` (B, width) and, for a mixture, N(0, 1) `n` (B,).
+
+    Categorical dimensions return int64 indices (callers convert once for all dimensions); mixtures return floats.
+    """
+    if dim.kind == "categorical":
+        return (params + g).argmax(dim=-1)
+    k = g.shape[1]
+    component = (params[:, :k] + g).argmax(dim=-1, keepdim=True)  # (B, 1)
+    mu_log_std = params.view(len(params), 3, k)[:, 1:].gather(2, component.unsqueeze(1).expand(-1, 2, 1))  # (B, 2, 1)
+    mu, log_std = mu_log_std.view(-1, 2).unbind(1)
+    return torch.addcmul(mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp(), n)
+
+
 def encoding_width(spec: ActionSpec) -> int:
     return sum(d.size if d.kind == "categorical" else 1 for d in spec.dims)
 
@@ -84,6 +128,7 @@ class Factorized(nn.Module):
         super().__init__()
         self.spec = spec
         self.sizes = [param_size(d, num_components) for d in spec.dims]
+        self.num_components = num_components
         self.net = mlp([input_dim, *hidden_sizes, sum(self.sizes)])
 
     def params(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -93,4 +138,11 @@ class Factorized(nn.Module):
         return sum(dim_log_prob(d, p, actions[:, i]) for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x))))
 
     def sample(self, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        return torch.stack([dim_sample(d, p, generator) for d, p in zip(self.spec.dims, self.params(x))], dim=1)
+        dims = self.spec.dims
+        gumbels, normals = draw_noise(dims, self.num_components, len(x), generator, x.device)
+        normals = iter(normals)
+        values = [
+            sample_with_noise(d, p, g, None if d.kind == "categorical" else next(normals))
+            for d, p, g in zip(dims, self.params(x), gumbels)
+        ]
+        return torch.stack(values, dim=1).float()  # (B, D); stack promotes int64 indices next to mixture values
