@@ -5,6 +5,9 @@ The byte layout is in docs/car-protocol.md. Everything binds to loopback unless 
 
 from __future__ import annotations
 
+import threading
+from typing import Self
+
 
 class LinkError(RuntimeError):
     """A link problem the user can fix (bad address, busy port, unreachable car); one line, no traceback."""
@@ -22,4 +25,44 @@ def format_address(address: tuple[str, int]) -> str:
     return f"{address[0]}:{address[1]}"
 
 
-__all__ = ["LinkError", "format_address", "parse_address"]
+class BackgroundService:
+    """A loop (`serve`) that runs in a daemon thread between `start()` and `close()`; also a context manager.
+
+    Subclasses poll `self._stop` in `serve` and free their sockets in `_release`.
+    """
+
+    thread_name = "stochact-link"
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def serve(self) -> None:
+        raise NotImplementedError
+
+    def _release(self) -> None:
+        """Close what the service holds, after its thread has stopped."""
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> Self:
+        self._thread = threading.Thread(target=self.serve, name=self.thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        self._release()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+__all__ = ["BackgroundService", "LinkError", "format_address", "parse_address"]

@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from stochact.link import LinkError, parse_address
+from stochact.link import BackgroundService, LinkError, parse_address
 from stochact.link.firmware import main as firmware
 from stochact.link.protocol import PWM_MAX
 
@@ -78,10 +78,13 @@ class EpisodeRecord:
     info: dict[str, Any]
 
 
-class CarSimServer:
+class CarSimServer(BackgroundService):
+    thread_name = "car-sim"
+
     """One simulated car on a UDP port. `serve()` blocks; `start()`/`close()` run it on a thread."""
 
     def __init__(self, config: CarSimConfig = CarSimConfig()):
+        super().__init__()
         self.config = config
         host, port = parse_address(config.listen)
         self.env = gymnasium.make(config.task, render_mode="rgb_array" if config.render else None)
@@ -108,8 +111,6 @@ class CarSimServer:
             self.sock, self.left, self.right, lambda: self._bits, self._sim_ms,
             watchdog_ms=config.watchdog_s * 1000,
         )
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     def _sim_ms(self) -> float:
         return (time.monotonic() - self._t0) * self.config.time_scale * 1000.0
@@ -169,27 +170,9 @@ class CarSimServer:
         with self.lock:
             return self.env.render()
 
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    def start(self) -> CarSimServer:
-        self._thread = threading.Thread(target=self.serve, name="car-sim", daemon=True)
-        self._thread.start()
-        return self
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
+    def _release(self) -> None:
         self.sock.close()
         self.env.close()
-
-    def __enter__(self) -> CarSimServer:
-        return self
-
-    def __exit__(self, *exc_info) -> None:
-        self.close()
 
 
 def observation_bits(obs: np.ndarray) -> int:

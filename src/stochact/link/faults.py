@@ -14,12 +14,11 @@ import collections
 import dataclasses
 import selectors
 import socket
-import threading
 import time
 
 import numpy as np
 
-from stochact.link import LinkError, parse_address
+from stochact.link import BackgroundService, LinkError, parse_address
 from stochact.link.protocol import COMMAND_SIZE, KIND_COMMAND, KIND_SENSORS, MAGIC, SENSORS_SIZE
 
 
@@ -87,11 +86,14 @@ class _Direction:
         return bytes([MAGIC, self.kind]) + rng.bytes(int(rng.integers(100, 1400)))  # oversized
 
 
-class FaultProxy:
+class FaultProxy(BackgroundService):
+    thread_name = "fault-proxy"
+
     """Relays one driver's datagrams to `upstream` and the car's replies back, damaging both ways."""
 
     def __init__(self, upstream: str, listen: str = "127.0.0.1:0", config: FaultConfig = FaultConfig(),
                  seed: int = 0):
+        super().__init__()
         rng = np.random.default_rng(seed)
         self.counters: collections.Counter[str] = collections.Counter()
         self._to_car = _Direction("to_car", KIND_COMMAND, config, rng, self.counters)
@@ -107,8 +109,6 @@ class FaultProxy:
         self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.back.connect(self.upstream)
         self._driver: tuple[str, int] | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     def _send_car(self, data: bytes) -> None:
         try:
@@ -140,20 +140,6 @@ class FaultProxy:
                 self._to_car.flush(self._send_car)
                 self._to_driver.flush(self._send_driver)
 
-    def start(self) -> FaultProxy:
-        self._thread = threading.Thread(target=self.serve, name="fault-proxy", daemon=True)
-        self._thread.start()
-        return self
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
+    def _release(self) -> None:
         self.front.close()
         self.back.close()
-
-    def __enter__(self) -> FaultProxy:
-        return self
-
-    def __exit__(self, *exc_info) -> None:
-        self.close()
