@@ -87,11 +87,13 @@ def _diagnostics_rows(task: str, methods: dict[str, dict[str, Any]]) -> list[str
 
 def markdown(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, Any], results: dict[str, Any]) -> str:
     config = results["config"]
+    per_task = {e["cell"]["task"]: e["cell"]["steps"] for e in results["cells"]}
+    steps = ", ".join(f"{task} {n}" for task, n in per_task.items())
     lines = [
         "# stochact reproduction report",
         "",
         f"Configuration: {config['seeds']} seed(s) x {config['episodes']} evaluation episodes per (task, method), "
-        f"{config['steps']} training steps, arm observations `{config['arm_obs']}`{' (quick mode)' if config['quick'] else ''}. "
+        f"training steps {steps}, arm observations `{config['arm_obs']}`{' (quick mode)' if config['quick'] else ''}. "
         f"Wall time {results['seconds'] / 60:.1f} min. Ours: success pooled over seeds with a 95% Wilson interval "
         "[low, high]; the paper ran 10 trials per method.",
         "",
@@ -177,8 +179,8 @@ def plot_success(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, A
             x = j + (i - (len(methods) - 1) / 2) * width
             xs.append(x)
             ys.append(f["success_rate"])
-            errs[0].append(f["success_rate"] - f["success_ci95"][0])
-            errs[1].append(f["success_ci95"][1] - f["success_rate"])
+            errs[0].append(max(0.0, f["success_rate"] - f["success_ci95"][0]))  # Wilson bounds can miss the rate by 1 ulp
+            errs[1].append(max(0.0, f["success_ci95"][1] - f["success_rate"]))
             paper = tasks[task].paper.get(method) if tasks[task].metric == "success" else None
             papers.append((x, paper))
         ax.bar(xs, ys, width, yerr=errs, capsize=2, label=method)
@@ -222,13 +224,19 @@ def plot_paths(cells: list[dict[str, Any]], task: str, path: Path) -> bool:
 
 
 def write_report(out: Path, results: dict[str, Any], tasks: dict[str, Any]) -> str:
-    """Write report.md, results.json and the plots into `out`; returns the markdown tables."""
+    """Write report.md, results.json and the plots into `out`; returns the markdown tables.
+
+    Drops the rollout paths from `results` once plotted."""
     table = aggregate(results["cells"])
     results["table"] = table
-    (out / "results.json").write_text(json.dumps(results, indent=2))
     text = markdown(table, tasks, results)
     (out / "report.md").write_text(text)
     plot_success(table, tasks, out / "success.png")
     for task in table:
         plot_paths(results["cells"], task, out / f"paths_{task}.png")
+    # Every figure, without the per-step paths (tens of MB; each cell's eval.json keeps them).
+    for entry in results["cells"]:
+        for record in entry["result"]["records"]:
+            record.pop("path", None)
+    (out / "results.json").write_text(json.dumps(results, indent=2))
     return text[text.index("## Table") if "## Table" in text else 0 : text.index("## Diagnostics")]

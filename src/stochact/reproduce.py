@@ -33,7 +33,6 @@ class TaskSetup:
     """How the reproduction runs one task, and what the paper measured on it."""
 
     env_id: str
-    table: str
     demos: int
     """Demonstrations per training run (the paper's numbers)."""
     metric: PaperMetric
@@ -42,29 +41,43 @@ class TaskSetup:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Overrides for `make_policy` (the car uses the paper's FC128-ReLU-FC16 encoder)."""
+    action_names: tuple[str, ...] = ()
+    """Labels of the action dimensions in the histograms."""
+    steps: int = 3000
+    """Adam steps (batch 64). The car gets 5000: with an all-zero observation on DriveStraight the head must hit the
+    matched-motor curve to ~0.003 PWM, and 3000 steps left seeds at 58%. The arm keeps 3000: with 15 demonstrations
+    longer training overfits (PickPlace, autoregressive seed 0: 96% at 3000 steps, 6% at 5000). Both uniform runs are
+    in docs/results/README.md."""
 
 
 CAR_NETWORK = {"trunk_sizes": (128,), "feature_dim": 16}
+CAR_ACTIONS = ("left PWM", "right PWM")
+ARM_ACTIONS = ("x move", "y move", "z move", "gripper")
 TASKS: dict[str, TaskSetup] = {
     "DriveStraight": TaskSetup(
-        "stochact/DriveStraight-v0", "I", 10, "success",
+        "stochact/DriveStraight-v0", 10, "success",
         {"independent": 0.60, "autoregressive": 0.90, "gan": 0.70, "variational": 0.90}, policy_kwargs=CAR_NETWORK,
+        action_names=CAR_ACTIONS, steps=5000,
     ),
     "LineFollow": TaskSetup(
-        "stochact/LineFollow-v0", "II", 10, "time",
+        "stochact/LineFollow-v0", 10, "time",
         {"independent": 90.28, "autoregressive": 70.28, "gan": 85.1, "variational": 66.9}, policy_kwargs=CAR_NETWORK,
+        action_names=CAR_ACTIONS, steps=5000,
     ),
     "Reach": TaskSetup(
-        "stochact/Reach-v0", "III", 15, "success",
+        "stochact/Reach-v0", 15, "success",
         {"independent": 0.60, "autoregressive": 1.0, "gan": 1.0, "variational": 1.0}, {"obs_mode": "state"},
+        action_names=ARM_ACTIONS,
     ),
     "PushPen": TaskSetup(
-        "stochact/PushPen-v0", "III", 15, "success",
+        "stochact/PushPen-v0", 15, "success",
         {"independent": 0.266, "autoregressive": 1.0, "gan": 0.0, "variational": 1.0}, {"obs_mode": "state"},
+        action_names=ARM_ACTIONS,
     ),
     "PickPlace": TaskSetup(
-        "stochact/PickPlace-v0", "III", 15, "success",
+        "stochact/PickPlace-v0", 15, "success",
         {"independent": 0.20, "autoregressive": 1.0, "gan": 0.0, "variational": 1.0}, {"obs_mode": "state"},
+        action_names=ARM_ACTIONS,
     ),
 }
 ARM_IMAGE_KWARGS = {"obs_mode": "image", "image_size": 64}
@@ -80,8 +93,8 @@ class ReproduceConfig:
     """Training seeds per (task, method); each also draws its own demonstrations."""
     episodes: int = 50
     """Evaluation episodes per seed."""
-    steps: int = 3000
-    """Adam steps per training run (batch 64)."""
+    steps: int | None = None
+    """Adam steps per training run (batch 64); None = each task's own budget (`TaskSetup.steps`)."""
     quick: bool = False
     out: Path = Path("runs/reproduce")
     workers: int = 0
@@ -101,14 +114,14 @@ class ReproduceConfig:
             raise ValueError(f"unknown method(s) {unknown}; known methods: {', '.join(methods())}")
         if not self.tasks or not self.methods:
             raise ValueError("need at least one task and one method")
-        if self.seeds < 1 or self.episodes < 1 or self.steps < 1 or self.workers < 0:
+        if self.seeds < 1 or self.episodes < 1 or (self.steps is not None and self.steps < 1) or self.workers < 0:
             raise ValueError(
                 f"need seeds, episodes, steps >= 1 and workers >= 0; got {self.seeds}, {self.episodes}, {self.steps}, {self.workers}"
             )
         if self.arm_obs not in ("state", "image"):
             raise ValueError(f"arm_obs must be 'state' or 'image', got {self.arm_obs!r}")
         if self.quick:
-            self.seeds, self.episodes, self.steps, self.fidelity = 1, min(self.episodes, 20), min(self.steps, 1000), False
+            self.seeds, self.episodes, self.steps, self.fidelity = 1, min(self.episodes, 20), min(self.steps or 1000, 1000), False
         self.out = Path(self.out)
 
 
@@ -156,7 +169,7 @@ def plan(config: ReproduceConfig) -> list[Cell]:
     return [
         Cell(
             task, method, seed, TASKS[task].env_id, task_env_kwargs(config, TASKS[task]), dict(TASKS[task].policy_kwargs),
-            TASKS[task].demos, config.steps, config.episodes, config.fidelity,
+            TASKS[task].demos, config.steps or TASKS[task].steps, config.episodes, config.fidelity,
         )
         for task in config.tasks
         for method in config.methods
@@ -254,7 +267,10 @@ def run(config: ReproduceConfig, log=print) -> dict[str, Any]:
     analyses = {}
     for task in config.tasks:
         demos, info = load_demonstrations(datasets[(task, 0)])
-        report = analyze(demos, out / "analysis" / task, action_space=info.action_space, episode_index=info.episode_index())
+        report = analyze(
+            demos, out / "analysis" / task, action_space=info.action_space, episode_index=info.episode_index(),
+            action_names=list(TASKS[task].action_names) or None,
+        )
         analyses[task] = report.to_dict()
 
     workers = config.workers or os.cpu_count() or 1
@@ -302,7 +318,9 @@ def register(app) -> None:
         methods: str = typer.Option("independent,autoregressive,gan,variational", help="Comma-separated methods."),
         seeds: int = typer.Option(3, min=1, help="Training seeds per task and method."),
         episodes: int = typer.Option(50, min=1, help="Evaluation episodes per seed."),
-        steps: int = typer.Option(3000, min=1, help="Training steps per run."),
+        steps: int | None = typer.Option(
+            None, min=1, help="Training steps per run (default: 5000 for the car tasks, 3000 for the arm tasks)."
+        ),
         quick: bool = typer.Option(False, "--quick", help="1 seed, 20 episodes, 1000 steps, no fidelity pass (~5 min)."),
         out: Path = typer.Option(Path("runs/reproduce"), help="Report folder (resumes finished cells)."),
         workers: int = typer.Option(0, min=0, help="Parallel processes; 0 = one per CPU core."),
