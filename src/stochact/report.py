@@ -94,7 +94,8 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, Any],
         "",
         f"Configuration: {config['seeds']} seed(s) x {config['episodes']} evaluation episodes per (task, method), "
         f"training steps {steps}, arm observations `{config['arm_obs']}`{' (quick mode)' if config['quick'] else ''}. "
-        f"Wall time {results['seconds'] / 60:.1f} min. Ours: success pooled over seeds with a 95% Wilson interval "
+        f"This invocation took {results['seconds'] / 60:.1f} min (finished cells are reused); the cells' training and "
+        f"evaluation add up to {sum(e['result']['seconds'] for e in results['cells']) / 60:.0f} process-minutes. Ours: success pooled over seeds with a 95% Wilson interval "
         "[low, high]; the paper ran 10 trials per method.",
         "",
     ]
