@@ -41,8 +41,9 @@ def train(
         policy.to(device)
     observations = policy.observation_tensors(demos.observations)
     raw_actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
-    if len(raw_actions) != len(next(iter(observations.values()))):
-        raise ValueError(f"demonstrations have {len(observations)} observations but {len(raw_actions)} actions")
+    num_observations = len(next(iter(observations.values())))
+    if len(raw_actions) != num_observations:
+        raise ValueError(f"demonstrations have {num_observations} observations but {len(raw_actions)} actions")
     policy.fit_normalization(observations, raw_actions)
     actions = (raw_actions - policy.action_mean) / policy.action_std
 

@@ -3,7 +3,6 @@ emits combinations no expert made. Training budgets are small so the whole file 
 
 import functools
 
-import numpy as np
 import pytest
 
 import stochact

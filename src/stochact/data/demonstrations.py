@@ -38,14 +38,3 @@ class Demonstrations:
         else:
             obs = str(self.observations.shape)
         return f"Demonstrations({len(self)} samples, observations {{{obs}}}, actions {np.shape(self.actions)})"
-
-    @classmethod
-    def concatenate(cls, parts: list["Demonstrations"]) -> "Demonstrations":
-        if not parts:
-            raise ValueError("nothing to concatenate")
-        first = parts[0].observations
-        if isinstance(first, dict):
-            observations: Observation = {k: np.concatenate([p.observations[k] for p in parts]) for k in first}
-        else:
-            observations = np.concatenate([p.observations for p in parts])
-        return cls(observations, np.concatenate([p.actions for p in parts]))

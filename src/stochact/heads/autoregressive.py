@@ -22,7 +22,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from stochact.heads.base import Head
-from stochact.heads.distributions import dim_log_prob, draw_noise, param_size, sample_with_noise
+from stochact.heads.distributions import dim_log_prob, draw_noise, encode_actions, param_size, sample_with_noise
 from stochact.heads.independent import IndependentConfig
 from stochact.spaces import ActionSpec
 
@@ -79,18 +79,10 @@ class AutoregressiveHead(Head):
         inverse = torch.tensor([order.index(i) for i in range(num_dims)])
         self.register_buffer("inverse_order", None if identity else inverse, persistent=False)
 
-    def _encode(self, ordered: torch.Tensor) -> torch.Tensor:
-        """Actions in generation order as network input, one-hot or value per dimension: (B, D) -> (B, E)."""
-        parts = [
-            F.one_hot(ordered[:, k].long(), d.size).float() if d.kind == "categorical" else ordered[:, k : k + 1]
-            for k, d in enumerate(self.dims)
-        ]
-        return torch.cat(parts, dim=1)
-
     def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         ordered = actions[:, list(self.order)]
         # Teacher forcing: every dimension's first layer from the features and the expert's earlier dimensions.
-        inputs = torch.cat([features, self._encode(ordered)], dim=1)  # (B, F + E)
+        inputs = torch.cat([features, encode_actions(self.dims, ordered)], dim=1)  # (B, F + E)
         pre = torch.addmm(self.first_bias, inputs, self.first_weight * self.mask)  # (B, D * hidden)
         h = F.relu(pre.view(len(pre), len(self.dims), self.hidden)).transpose(0, 1)  # (D, B, hidden)
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):

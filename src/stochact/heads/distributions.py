@@ -8,6 +8,7 @@ p(a_i|x): the independent head with x = features, and the variational decoder wi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -52,18 +53,6 @@ def dim_log_prob(dim: ActionDim, params: torch.Tensor, target: torch.Tensor) -> 
     return torch.logsumexp(F.log_softmax(logits, dim=-1) + log_normal, dim=-1)
 
 
-def dim_sample(dim: ActionDim, params: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """One draw per row; (B, param_size) -> (B,). Categorical by Gumbel-max, mixtures by component then Gaussian."""
-    device = params.device
-    if dim.kind == "categorical":
-        return (params + gumbel(tuple(params.shape), generator, device)).argmax(dim=-1).float()
-    logits, mean, log_std = params.chunk(3, dim=-1)
-    component = (logits + gumbel(tuple(logits.shape), generator, device)).argmax(dim=-1, keepdim=True)
-    mu = mean.gather(-1, component).squeeze(-1)
-    sigma = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).gather(-1, component).squeeze(-1).exp()
-    return mu + sigma * normal((len(params),), generator, device)
-
-
 # At batch 1 much of sampling's cost is per-op overhead rather than arithmetic (issue 2), so the fast paths below
 # draw every dimension's noise in one `uniform` call and transform it with a handful of in-place ops.
 
@@ -95,7 +84,8 @@ def draw_noise(
 
 
 def sample_with_noise(dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: torch.Tensor | None) -> torch.Tensor:
-    """`dim_sample` with the noise given: Gumbel `g` (B, width) and, for a mixture, N(0, 1) `n` (B,).
+    """One draw per row, (B, param_size) -> (B,), with the noise given: Gumbel `g` (B, width) and, for a mixture,
+    N(0, 1) `n` (B,). Categorical by Gumbel-max; a mixture picks its component by Gumbel-max, then its Gaussian.
 
     Categorical dimensions return int64 indices (callers convert once for all dimensions); mixtures return floats.
     """
@@ -108,15 +98,15 @@ def sample_with_noise(dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: 
     return torch.addcmul(mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp(), n)
 
 
-def encoding_width(spec: ActionSpec) -> int:
-    return sum(d.size if d.kind == "categorical" else 1 for d in spec.dims)
+def encoding_width(dims: Sequence[ActionDim]) -> int:
+    return sum(d.size if d.kind == "categorical" else 1 for d in dims)
 
 
-def encode_actions(spec: ActionSpec, actions: torch.Tensor) -> torch.Tensor:
+def encode_actions(dims: Sequence[ActionDim], actions: torch.Tensor) -> torch.Tensor:
     """Actions as network input: one-hot per categorical dimension, the value per continuous one. (B, D) -> (B, E)."""
     parts = [
         F.one_hot(actions[:, i].long(), d.size).float() if d.kind == "categorical" else actions[:, i : i + 1]
-        for i, d in enumerate(spec.dims)
+        for i, d in enumerate(dims)
     ]
     return torch.cat(parts, dim=1)
 

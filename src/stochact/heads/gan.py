@@ -59,7 +59,7 @@ class GanHead(Head):
         super().__init__(feature_dim, spec, config)
         self.config: GanConfig = config
         self.widths = [d.size if d.kind == "categorical" else 1 for d in spec.dims]
-        width = encoding_width(spec)
+        width = encoding_width(spec.dims)
         self.generator = mlp([feature_dim + config.noise_size, *config.hidden_sizes, width])
         self.discriminator = mlp([feature_dim + width, *config.hidden_sizes, 1])
 
@@ -110,7 +110,7 @@ class GanHead(Head):
     def training_step(self, policy, observations: Batch, actions, optimizers, progress):
         features = policy.encoder(observations, augment=True)
         frozen = features.detach()
-        real = encode_actions(self.spec, actions)
+        real = encode_actions(self.spec.dims, actions)
         for _ in range(self.config.critic_steps):
             fake = self._generate(frozen, train=True).detach()
             d_loss, metrics = self.discriminator_loss(frozen, real, fake)

@@ -19,7 +19,6 @@ because each mode gets a whole number of the latent_size categories.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -83,12 +82,12 @@ class VariationalHead(Head):
             self.latent = config.latent
         size = config.latent_size
         posterior_out = size if self.latent == "categorical" else 2 * size
-        self.posterior = mlp([feature_dim + encoding_width(spec), *config.hidden_sizes, posterior_out])
+        self.posterior = mlp([feature_dim + encoding_width(spec.dims), *config.hidden_sizes, posterior_out])
         self.prior = mlp([feature_dim, *config.hidden_sizes, posterior_out]) if config.prior == "learned" else None
         self.decoder = Factorized(feature_dim + size, spec, config.hidden_sizes, config.num_components)
 
     def _posterior(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return self.posterior(torch.cat([features, encode_actions(self.spec, actions)], dim=1))
+        return self.posterior(torch.cat([features, encode_actions(self.spec.dims, actions)], dim=1))
 
     def _prior(self, features: torch.Tensor) -> torch.Tensor:
         """Prior parameters in the posterior's layout: logits, or (mean, log_var); fixed ones are zeros."""
