@@ -19,6 +19,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
+from stochact.action_bins import ActionBins, ActionConfig
 from stochact.encoders import EncoderConfig, ObservationEncoder
 from stochact.heads import HEADS, HeadConfig, head_class
 from stochact.spaces import ActionSpec, Observation, ObservationSpec, space_from_json, space_to_json
@@ -38,6 +39,7 @@ class Policy(nn.Module):
         action_space: spaces.Space,
         encoder_config: EncoderConfig | None = None,
         head_config: HeadConfig | None = None,
+        action_config: ActionConfig | None = None,
     ):
         super().__init__()
         head_type = head_class(method)
@@ -50,11 +52,16 @@ class Policy(nn.Module):
         self.head_config = head_config or head_type.config_class()
         if not isinstance(self.head_config, head_type.config_class):
             raise ValueError(f"method {method!r} needs a {head_type.config_class.__name__}, got {type(self.head_config).__name__}")
+        self.action_config = action_config or ActionConfig()
+        use_bins = self.action_config.continuous == "bins" or (self.action_config.continuous == "auto" and head_type.takes_bins)
+        self.action_bins = ActionBins(self.action_spec, self.action_config, use_bins)
+        head_spec = self.action_bins.head_spec
         self.encoder = ObservationEncoder(self.obs_spec, self.encoder_config)
-        self.head = head_type(self.encoder.feature_dim, self.action_spec, self.head_config)
-        # Continuous action dimensions are standardised with the demonstrations' statistics; categorical ones pass.
-        self.register_buffer("action_mean", torch.zeros(len(self.action_spec)))
-        self.register_buffer("action_std", torch.ones(len(self.action_spec)))
+        self.head = head_type(self.encoder.feature_dim, head_spec, self.head_config)
+        # Continuous head dimensions are standardised with the demonstrations' statistics; categorical ones pass.
+        self.register_buffer("action_mean", torch.zeros(len(head_spec)))
+        self.register_buffer("action_std", torch.ones(len(head_spec)))
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
         self.eval()
 
     @property
@@ -66,25 +73,38 @@ class Policy(nn.Module):
         return {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
 
     def action_tensor(self, actions: Any) -> torch.Tensor:
-        """Validate env-layout actions and return the head's (B, D) layout, continuous entries standardised."""
-        values = torch.as_tensor(self.action_spec.to_model(actions), device=self.device)
-        return (values - self.action_mean) / self.action_std
+        """Validate env-layout actions and return them in the head's layout (see `to_head`)."""
+        return self.to_head(torch.as_tensor(self.action_spec.to_model(actions), device=self.device))
+
+    def to_head(self, actions: torch.Tensor) -> torch.Tensor:
+        """Model-layout actions (B, D) -> the head's (B, D'): binned where configured, continuous entries standardised."""
+        return (self.action_bins.encode(actions) - self.action_mean) / self.action_std
+
+    def from_head(self, values: torch.Tensor) -> np.ndarray:
+        """The head's output (B, D') -> actions in the action space's dtype and layout."""
+        return self.action_spec.from_model(self.action_bins.decode(values * self.action_std + self.action_mean).cpu().numpy())
 
     def fit_normalization(self, observations: dict[str | None, torch.Tensor], actions: torch.Tensor) -> None:
-        """Statistics from the demonstrations (`actions` in model layout, not yet standardised)."""
+        """Statistics from the demonstrations (`actions` in model layout): vector standardisation, bin edges, the
+        head's continuous standardisation and, on first fit, the head's data-dependent initialisation."""
         self.encoder.fit_normalization(self.encoder.vectors(observations).float())
-        continuous = torch.as_tensor(~self.action_spec.categorical_mask, device=self.device)
-        mean, std = actions.mean(dim=0), actions.std(dim=0, unbiased=False)
+        self.action_bins.fit(actions)
+        head_actions = self.action_bins.encode(actions)
+        continuous = torch.as_tensor(~self.head.spec.categorical_mask, device=self.device)
+        mean, std = head_actions.mean(dim=0), head_actions.std(dim=0, unbiased=False)
         std = torch.where(std > 1e-6, std, torch.ones_like(std))
         self.action_mean.copy_(torch.where(continuous, mean, torch.zeros_like(mean)))
         self.action_std.copy_(torch.where(continuous, std, torch.ones_like(std)))
+        if not self.fitted:
+            with torch.no_grad():
+                self.head.initialize_from_data((head_actions - self.action_mean) / self.action_std)
+            self.fitted.fill_(True)
 
     @torch.inference_mode()
     def sample(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
         """One action per observation in the batch, in the action space's dtype and layout."""
         features = self.encoder(self.observation_tensors(observations))
-        values = self.head.sample(features, generator) * self.action_std + self.action_mean
-        return self.action_spec.from_model(values.cpu().numpy())
+        return self.from_head(self.head.sample(features, generator))
 
     @torch.inference_mode()
     def sample_many(self, observations: Observation, n: int, generator: torch.Generator | None = None) -> np.ndarray:
@@ -101,8 +121,7 @@ class Policy(nn.Module):
             observations = _add_batch_axis(observations)
         features = self.encoder(self.observation_tensors(observations))  # (B, F)
         repeated = features.repeat_interleave(n, dim=0)  # (B * n, F); row b * n + i belongs to observation b
-        values = self.head.sample(repeated, generator) * self.action_std + self.action_mean
-        actions = self.action_spec.from_model(values.cpu().numpy())  # (B * n, ...)
+        actions = self.from_head(self.head.sample(repeated, generator))  # (B * n, ...)
         actions = actions.reshape(len(features), n, *actions.shape[1:])
         return actions[0] if single else actions
 
@@ -117,7 +136,8 @@ class Policy(nn.Module):
     def log_prob(self, observations: Observation, actions: Any) -> np.ndarray:
         """log p(a|o) per row where the head makes it tractable; the ELBO (a lower bound) for `variational`.
 
-        Continuous dimensions are densities of the standardised action (a constant shift per dataset).
+        Continuous dimensions are densities of the standardised action (a constant shift per dataset); a binned
+        dimension contributes the probability of its bin.
         """
         features = self.encoder(self.observation_tensors(observations))
         target = self.action_tensor(actions)
@@ -134,6 +154,7 @@ class Policy(nn.Module):
             "method": self.method,
             "encoder_config": dataclasses.asdict(self.encoder_config),
             "head_config": dataclasses.asdict(self.head_config),
+            "action_config": dataclasses.asdict(self.action_config),
             "observation_space": space_to_json(self.observation_space),
             "action_space": space_to_json(self.action_space),
         }
@@ -175,23 +196,23 @@ def _build_config(config_type: type, values: dict[str, Any], what: str):
 def make_policy(
     method: str, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0, **overrides: Any
 ) -> Policy:
-    """Build a policy; `overrides` set fields of `EncoderConfig` or of the method's head config by name.
+    """Build a policy; `overrides` set fields of `EncoderConfig`, `ActionConfig` or the method's head config by name.
 
     Weights are initialised from `seed` without touching the caller's global torch RNG.
     """
     head_type = head_class(method)
     encoder_fields = {f.name for f in dataclasses.fields(EncoderConfig)}
     head_fields = {f.name for f in dataclasses.fields(head_type.config_class)}
-    unknown = set(overrides) - encoder_fields - head_fields
-    if unknown:
-        raise ValueError(
-            f"unknown option(s) {sorted(unknown)} for method {method!r}; valid options: {sorted(encoder_fields | head_fields)}"
-        )
+    action_fields = {f.name for f in dataclasses.fields(ActionConfig)}
+    valid = encoder_fields | head_fields | action_fields
+    if unknown := set(overrides) - valid:
+        raise ValueError(f"unknown option(s) {sorted(unknown)} for method {method!r}; valid options: {sorted(valid)}")
     encoder_config = EncoderConfig(**{k: v for k, v in overrides.items() if k in encoder_fields})
     head_config = head_type.config_class(**{k: v for k, v in overrides.items() if k in head_fields})
+    action_config = ActionConfig(**{k: v for k, v in overrides.items() if k in action_fields})
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return Policy(method, observation_space, action_space, encoder_config, head_config)
+        return Policy(method, observation_space, action_space, encoder_config, head_config, action_config)
 
 
 def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:
@@ -217,6 +238,7 @@ def load_policy(directory: str | os.PathLike, device: str | torch.device | None 
         space_from_json(config["action_space"]),
         _build_config(EncoderConfig, config["encoder_config"], "encoder"),
         _build_config(head_type.config_class, config["head_config"], f"{method} head"),
+        _build_config(ActionConfig, config.get("action_config", {}), "action"),
     )
     try:
         tensors = safetensors.torch.load_file(weights_path)

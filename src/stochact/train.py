@@ -25,6 +25,7 @@ def train(
     batch_size: int = 64,
     seed: int = 0,
     lr: float = 1e-3,
+    max_grad_norm: float | None = 10.0,
     device: str | torch.device | None = None,
     log_path: str | os.PathLike | None = None,
     log_every: int = 50,
@@ -33,8 +34,11 @@ def train(
 ) -> list[dict[str, float]]:
     """Fit `policy` to `demos` with Adam; returns the logged metrics (also written as JSONL to `log_path`).
 
-    Deterministic on CPU for a given seed. Normalisation statistics are recomputed from `demos` first.
+    Deterministic on CPU for a given seed. Normalisation statistics are recomputed from `demos` first. Gradients
+    are clipped to `max_grad_norm` (None: no clipping), which keeps rare extreme batches from undoing training.
     """
+    if max_grad_norm is not None and max_grad_norm <= 0:
+        raise ValueError(f"max_grad_norm must be positive or None, got {max_grad_norm}")
     if steps < 1 or batch_size < 1 or lr <= 0 or log_every < 1:
         raise ValueError(f"need steps, batch_size, log_every >= 1 and lr > 0; got {steps}, {batch_size}, {log_every}, {lr}")
     if device is not None:
@@ -45,7 +49,7 @@ def train(
     if len(raw_actions) != num_observations:
         raise ValueError(f"demonstrations have {num_observations} observations but {len(raw_actions)} actions")
     policy.fit_normalization(observations, raw_actions)
-    actions = (raw_actions - policy.action_mean) / policy.action_std
+    actions = policy.to_head(raw_actions)
 
     torch.manual_seed(seed)
     batches = torch.Generator().manual_seed(seed)
@@ -68,7 +72,9 @@ def train(
         for step in bar:
             index = torch.randint(len(actions), (batch_size,), generator=batches).to(policy.device)
             batch = {key: value[index] for key, value in observations.items()}
-            metrics = policy.head.training_step(policy, batch, actions[index], optimizers, step / steps)
+            metrics = policy.head.training_step(
+                policy, batch, actions[index], optimizers, step / steps, max_grad_norm=max_grad_norm
+            )
             if step % log_every == 0 or step == steps - 1:
                 elapsed = time.perf_counter() - start
                 record = {"step": step, **metrics, "samples_per_s": (step + 1) * batch_size / max(elapsed, 1e-9)}

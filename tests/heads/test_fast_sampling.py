@@ -105,7 +105,7 @@ def test_categorical_sample_frequencies_match_the_likelihood(method, order):
 def test_continuous_sample_mass_matches_the_likelihood(method):
     """Mixture dimensions: bin the samples and compare with exp(log_prob) integrated over the same bins."""
     space = spaces.Box(-100.0, 100.0, (2,), np.float32)  # wide, so the env-layout clip never bites
-    policy = stochact.make_policy(method, VECTOR, space, **SMALL)
+    policy = stochact.make_policy(method, VECTOR, space, continuous="values", **SMALL)
     _sharpen(policy, 2.0)
     if method == "autoregressive":  # couple dimension 1 strongly to dimension 0, so dropping the coupling shows
         with torch.no_grad():

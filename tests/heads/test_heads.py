@@ -26,16 +26,10 @@ def random_batch(space, n, rng):
     return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
 
 
-def supports(method, action_space):
-    return not (method == "joint" and isinstance(action_space, spaces.Box))
-
-
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("observation_space", [VECTOR, DICT], ids=["vector", "dict"])
 @pytest.mark.parametrize("action_space", [DISCRETE, CONTINUOUS], ids=["discrete", "continuous"])
 def test_train_sample_save_load(method, observation_space, action_space, tmp_path):
-    if not supports(method, action_space):
-        pytest.skip("joint needs categorical actions (its own error is tested below)")
     rng = np.random.default_rng(0)
     demos = stochact.Demonstrations(random_batch(observation_space, 64, rng), random_batch(action_space, 64, rng))
     policy = stochact.make_policy(method, observation_space, action_space, **SMALL)
@@ -95,7 +89,9 @@ def test_autoregressive_order_is_configurable_and_validated():
 
 def test_joint_head_refuses_what_it_cannot_model():
     with pytest.raises(ValueError, match="all-categorical"):
-        stochact.make_policy("joint", VECTOR, CONTINUOUS)
+        stochact.make_policy("joint", VECTOR, CONTINUOUS, continuous="values")
+    with pytest.raises(ValueError, match="at most 4096"):  # four dimensions of 32 bins
+        stochact.make_policy("joint", VECTOR, spaces.Box(-1, 1, (4,), np.float32))
     with pytest.raises(ValueError, match="at most 4096"):
         stochact.make_policy("joint", VECTOR, spaces.MultiDiscrete([10] * 4))
 

@@ -52,7 +52,8 @@ class SyntheticProblem:
         return self.distribution is not None
 
     def measure(self, policy, samples_per_probe: int = 500, seed: int = 0) -> dict[str, float]:
-        """Joint fidelity of `policy`, averaged over the probes: TV or energy distance, and the off-support rate."""
+        """Joint fidelity of `policy`: TV or energy distance and the off-support rate, averaged over the probes, and
+        the worst probe's (`tv_max`, `energy_distance_max`, `off_support_max`)."""
         generator = torch.Generator().manual_seed(seed)
         rng = np.random.default_rng(seed)
         distances, off_support = [], []
@@ -68,7 +69,12 @@ class SyntheticProblem:
                 distances.append(energy_distance(samples, reference[:samples_per_probe]))
                 off_support.append(continuous_off_support_rate(samples, reference, DEFAULT_TOLERANCE))
         name = "tv" if self.discrete else "energy_distance"
-        return {name: float(np.mean(distances)), "off_support": float(np.mean(off_support))}
+        return {
+            name: float(np.mean(distances)),
+            "off_support": float(np.mean(off_support)),
+            f"{name}_max": float(np.max(distances)),
+            "off_support_max": float(np.max(off_support)),
+        }
 
 
 def _uniform_obs(rng: np.random.Generator, n: int, low: float, high: float, dim: int) -> np.ndarray:

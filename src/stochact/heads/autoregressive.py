@@ -22,7 +22,14 @@ from torch import nn
 from torch.nn import functional as F
 
 from stochact.heads.base import Head
-from stochact.heads.distributions import dim_log_prob, draw_noise, encode_actions, param_size, sample_with_noise
+from stochact.heads.distributions import (
+    dim_log_prob,
+    draw_noise,
+    encode_actions,
+    initialize_mixture,
+    param_size,
+    sample_with_noise,
+)
 from stochact.heads.independent import IndependentConfig
 from stochact.spaces import ActionSpec
 
@@ -40,6 +47,7 @@ class AutoregressiveConfig(IndependentConfig):
 
 class AutoregressiveHead(Head):
     config_class = AutoregressiveConfig
+    takes_bins = True
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: AutoregressiveConfig):
         super().__init__(feature_dim, spec, config)
@@ -51,7 +59,6 @@ class AutoregressiveHead(Head):
         self.widths = [d.size if d.kind == "categorical" else 1 for d in self.dims]  # encoding width per dimension
         self.offsets = [feature_dim + sum(self.widths[:k]) for k in range(len(self.dims))]  # first row of each
         self.sizes = [param_size(d, config.num_components) for d in self.dims]
-        self.num_components = config.num_components
         self.feature_dim, self.hidden = feature_dim, config.hidden_sizes[0]
         num_dims, width, hidden = len(self.dims), sum(self.widths), config.hidden_sizes[0]
 
@@ -90,8 +97,15 @@ class AutoregressiveHead(Head):
             if i < len(self.weights) - 1:
                 h = F.relu(h)
         return sum(
-            dim_log_prob(d, h[k, :, : self.sizes[k]], ordered[:, k]) for k, d in enumerate(self.dims)
+            dim_log_prob(d, h[k, :, : self.sizes[k]], ordered[:, k], self.config.min_std) for k, d in enumerate(self.dims)
         )
+
+    def initialize_from_data(self, actions: torch.Tensor) -> None:
+        weight, bias = self.weights[-1].data, self.biases[-1].data  # (D, in, out), (D, out)
+        for k, (i, dim) in enumerate(zip(self.order, self.dims)):
+            if dim.kind == "continuous":
+                rows = slice(0, self.sizes[k])
+                initialize_mixture(weight[k].T[rows], bias[k, rows], actions[:, i], self.config.min_std)
 
     def loss(self, features, actions, progress):
         nll = -self.log_prob(features, actions).mean()
@@ -99,8 +113,9 @@ class AutoregressiveHead(Head):
 
     def sample(self, features, generator=None):
         batch, num_dims, last = len(features), len(self.dims), len(self.weights) - 1
-        gumbels, normals = draw_noise(self.dims, self.num_components, batch, generator, features.device)
-        normals = iter(normals)
+        cfg = self.config
+        gumbels, normals = draw_noise(self.dims, cfg.num_components, batch, generator, features.device)
+        normals = iter(n.mul_(0.0) if cfg.low_noise else n for n in normals)
         first = self.first_weight
         # Mask-free: the unmasked entries of a row only reach the blocks of dimensions already sampled.
         pre = torch.addmm(self.first_bias, features, first[: self.feature_dim])  # (B, D * hidden), updated in place
@@ -116,7 +131,7 @@ class AutoregressiveHead(Head):
                     h = h.relu_()
             if self.sizes[k] < h.shape[1]:
                 h = h[:, : self.sizes[k]]  # drop the output layer's padding
-            value = sample_with_noise(dim, h, gumbels[k], None if dim.kind == "categorical" else next(normals))
+            value = sample_with_noise(dim, h, gumbels[k], None if dim.kind == "categorical" else next(normals), cfg.min_std)
             values.append(value)
             if k < num_dims - 1:  # add the sampled dimension's encoding @ its rows to later dimensions' layer 1
                 if dim.kind == "categorical":

@@ -38,6 +38,9 @@ class Head(nn.Module, abc.ABC):
     """
 
     config_class: ClassVar[type[HeadConfig]] = HeadConfig
+    takes_bins: ClassVar[bool] = False
+    """Whether the head models categorical dimensions by likelihood, so that continuous dimensions are better given
+    to it binned (`stochact.action_bins`, with `continuous="auto"`)."""
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: HeadConfig):
         super().__init__()
@@ -48,6 +51,10 @@ class Head(nn.Module, abc.ABC):
     @classmethod
     def check_supported(cls, spec: ActionSpec) -> None:
         """Raise ValueError if this head cannot model `spec` (override where a head is restricted)."""
+
+    def initialize_from_data(self, actions: torch.Tensor) -> None:
+        """Data-dependent initialisation from the standardised head-layout demonstrations (B, D), once, before
+        training; by default none."""
 
     def loss(self, features: torch.Tensor, actions: torch.Tensor, progress: float) -> tuple[torch.Tensor, dict[str, float]]:
         """Training loss on a batch and named metrics; `progress` in [0, 1] is the fraction of training done.
@@ -69,7 +76,13 @@ class Head(nn.Module, abc.ABC):
         return {"policy": torch.optim.Adam(policy.parameters(), lr=lr)}
 
     def training_step(
-        self, policy: "Policy", observations: Batch, actions: torch.Tensor, optimizers: dict[str, torch.optim.Optimizer], progress: float
+        self,
+        policy: "Policy",
+        observations: Batch,
+        actions: torch.Tensor,
+        optimizers: dict[str, torch.optim.Optimizer],
+        progress: float,
+        max_grad_norm: float | None = None,
     ) -> dict[str, float]:
         """One update on a batch; heads with several optimisers (GANs) override this."""
         features = policy.encoder(observations, augment=True)
@@ -77,5 +90,15 @@ class Head(nn.Module, abc.ABC):
         optimizer = optimizers["policy"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        metrics = {**metrics, **clip_gradients(optimizer, max_grad_norm)}
         optimizer.step()
         return {"loss": loss.item(), **metrics}
+
+
+def clip_gradients(optimizer: torch.optim.Optimizer, max_grad_norm: float | None) -> dict[str, float]:
+    """Clip the gradient norm of `optimizer`'s parameters: one batch with an extreme likelihood (a narrow mixture
+    component meeting an off-atom target) should not undo the steps before it. Returns the norm before clipping."""
+    if max_grad_norm is None:
+        return {}
+    params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+    return {"grad_norm": float(torch.nn.utils.clip_grad_norm_(params, max_grad_norm))}

@@ -9,15 +9,37 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from stochact.encoders import mlp
+from stochact.heads.base import HeadConfig
 from stochact.spaces import ActionDim, ActionSpec
 
-LOG_STD_MIN, LOG_STD_MAX = -7.0, 2.0
+LOG_STD_MAX = 2.0
+
+
+@dataclass
+class MixtureConfig(HeadConfig):
+    """Heads built on per-dimension distributions: how they model a continuous dimension that reaches them as a value
+    (not binned)."""
+
+    num_components: int = 4
+    """Gaussian mixture components per continuous dimension (the paper's GMM baseline uses 4)."""
+    min_std: float = 0.05
+    """Floor on a component's std, in units of the dimension's demonstrated std (see `dim_log_prob`)."""
+    low_noise: bool = False
+    """Sample a component by its weight and return its mean (robomimic's `low_noise_eval`), not a draw from it."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.num_components < 1:
+            raise ValueError(f"num_components must be >= 1, got {self.num_components}")
+        if not 0 < self.min_std < 1:
+            raise ValueError(f"min_std must be in (0, 1) (a fraction of the dimension's std), got {self.min_std}")
 
 
 def uniform(shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
@@ -42,12 +64,16 @@ def param_size(dim: ActionDim, num_components: int) -> int:
     return dim.size if dim.kind == "categorical" else 3 * num_components
 
 
-def dim_log_prob(dim: ActionDim, params: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """log p(a_i = target) for one dimension; params (B, param_size), target (B,) -> (B,)."""
+def dim_log_prob(dim: ActionDim, params: torch.Tensor, target: torch.Tensor, min_std: float) -> torch.Tensor:
+    """log p(a_i = target) for one dimension; params (B, param_size), target (B,) -> (B,).
+
+    Mixture components are no narrower than `min_std`: on data that sits on a few values a narrower component is a
+    density spike whose likelihood grows without bound, and one off-atom sample then swings the loss by tens of nats.
+    """
     if dim.kind == "categorical":
         return -F.cross_entropy(params, target.long(), reduction="none")
     logits, mean, log_std = params.chunk(3, dim=-1)  # each (B, K)
-    log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+    log_std = log_std.clamp(math.log(min_std), LOG_STD_MAX)
     z = (target.unsqueeze(-1) - mean) / log_std.exp()
     log_normal = -0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)
     return torch.logsumexp(F.log_softmax(logits, dim=-1) + log_normal, dim=-1)
@@ -83,9 +109,12 @@ def draw_noise(
     return g.split(widths, dim=1), radius.mul_(angle).unbind(1)
 
 
-def sample_with_noise(dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: torch.Tensor | None) -> torch.Tensor:
+def sample_with_noise(
+    dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: torch.Tensor | None, min_std: float
+) -> torch.Tensor:
     """One draw per row, (B, param_size) -> (B,), with the noise given: Gumbel `g` (B, width) and, for a mixture,
-    N(0, 1) `n` (B,). Categorical by Gumbel-max; a mixture picks its component by Gumbel-max, then its Gaussian.
+    N(0, 1) `n` (B,). Categorical by Gumbel-max; a mixture picks its component by Gumbel-max, then its Gaussian
+    (`n` all zeros gives the component's mean: robomimic's low-noise evaluation).
 
     Categorical dimensions return int64 indices (callers convert once for all dimensions); mixtures return floats.
     """
@@ -95,7 +124,21 @@ def sample_with_noise(dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: 
     component = (params[:, :k] + g).argmax(dim=-1, keepdim=True)  # (B, 1)
     mu_log_std = params.view(len(params), 3, k)[:, 1:].gather(2, component.unsqueeze(1).expand(-1, 2, 1))  # (B, 2, 1)
     mu, log_std = mu_log_std.view(-1, 2).unbind(1)
-    return torch.addcmul(mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp(), n)
+    return torch.addcmul(mu, log_std.clamp(math.log(min_std), LOG_STD_MAX).exp(), n)
+
+
+def initialize_mixture(weight: torch.Tensor, bias: torch.Tensor, values: torch.Tensor, min_std: float) -> None:
+    """Start one dimension's mixture output layer (rows [logits; means; log stds] of K each) with its component means
+    at the demonstrations' quantiles and equal weights, so the components begin spread over the data instead of all
+    near 0, where they collapse onto the densest value. In place; `values` are the standardised targets (N,)."""
+    k = len(bias) // 3
+    quantiles = torch.quantile(values.float(), (torch.arange(k, dtype=torch.float32) + 0.5) / k)
+    spread = float(torch.quantile(values.float(), 0.95) - torch.quantile(values.float(), 0.05)) / k
+    weight[:k].mul_(0.1)
+    weight[k : 2 * k].mul_(0.1)  # the observation moves the means from there as training needs
+    bias[:k].zero_()
+    bias[k : 2 * k].copy_(quantiles.to(bias))
+    bias[2 * k :].fill_(math.log(max(spread, min_std)))
 
 
 def encoding_width(dims: Sequence[ActionDim]) -> int:
@@ -114,25 +157,37 @@ def encode_actions(dims: Sequence[ActionDim], actions: torch.Tensor) -> torch.Te
 class Factorized(nn.Module):
     """p(a | x) = prod_i p(a_i | x), all dimensions' parameters from one MLP."""
 
-    def __init__(self, input_dim: int, spec: ActionSpec, hidden_sizes: tuple[int, ...], num_components: int):
+    def __init__(self, input_dim: int, spec: ActionSpec, hidden_sizes: tuple[int, ...], config: MixtureConfig):
         super().__init__()
         self.spec = spec
-        self.sizes = [param_size(d, num_components) for d in spec.dims]
-        self.num_components = num_components
+        self.sizes = [param_size(d, config.num_components) for d in spec.dims]
+        self.config = config
         self.net = mlp([input_dim, *hidden_sizes, sum(self.sizes)])
 
     def params(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         return self.net(x).split(self.sizes, dim=-1)
 
     def log_prob(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return sum(dim_log_prob(d, p, actions[:, i]) for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x))))
+        return sum(
+            dim_log_prob(d, p, actions[:, i], self.config.min_std)
+            for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x)))
+        )
+
+    def initialize_from_data(self, actions: torch.Tensor) -> None:
+        last = self.net[-1]
+        start = 0
+        for i, (dim, size) in enumerate(zip(self.spec.dims, self.sizes)):
+            if dim.kind == "continuous":
+                rows = slice(start, start + size)
+                initialize_mixture(last.weight.data[rows], last.bias.data[rows], actions[:, i], self.config.min_std)
+            start += size
 
     def sample(self, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         dims = self.spec.dims
-        gumbels, normals = draw_noise(dims, self.num_components, len(x), generator, x.device)
-        normals = iter(normals)
+        gumbels, normals = draw_noise(dims, self.config.num_components, len(x), generator, x.device)
+        normals = iter(n.mul_(0.0) if self.config.low_noise else n for n in normals)
         values = [
-            sample_with_noise(d, p, g, None if d.kind == "categorical" else next(normals))
+            sample_with_noise(d, p, g, None if d.kind == "categorical" else next(normals), self.config.min_std)
             for d, p, g in zip(dims, self.params(x), gumbels)
         ]
         return torch.stack(values, dim=1).float()  # (B, D); stack promotes int64 indices next to mixture values

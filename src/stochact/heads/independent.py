@@ -5,32 +5,25 @@ With modes (RIGHT, HOLD) and (HOLD, DOWN) this also emits (RIGHT, DOWN): the fai
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
-from stochact.heads.base import Head, HeadConfig
-from stochact.heads.distributions import Factorized
+from stochact.heads.base import Head
+from stochact.heads.distributions import Factorized, MixtureConfig
 from stochact.spaces import ActionSpec
 
-
-@dataclass
-class IndependentConfig(HeadConfig):
-    num_components: int = 4
-    """Gaussian mixture components per continuous dimension (the paper's GMM baseline uses 4)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.num_components < 1:
-            raise ValueError(f"num_components must be >= 1, got {self.num_components}")
+IndependentConfig = MixtureConfig
 
 
 class IndependentHead(Head):
     config_class = IndependentConfig
+    takes_bins = True
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: IndependentConfig):
         super().__init__(feature_dim, spec, config)
-        self.distribution = Factorized(feature_dim, spec, config.hidden_sizes, config.num_components)
+        self.distribution = Factorized(feature_dim, spec, config.hidden_sizes, config)
+
+    def initialize_from_data(self, actions: torch.Tensor) -> None:
+        self.distribution.initialize_from_data(actions)
 
     def loss(self, features, actions, progress):
         nll = -self.distribution.log_prob(features, actions).mean()

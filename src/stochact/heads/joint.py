@@ -18,6 +18,7 @@ MAX_JOINT_VALUES = 4096
 
 class JointHead(Head):
     config_class = HeadConfig
+    takes_bins = True
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: HeadConfig):
         super().__init__(feature_dim, spec, config)
@@ -31,7 +32,10 @@ class JointHead(Head):
     @classmethod
     def check_supported(cls, spec: ActionSpec) -> None:
         if not spec.all_categorical:
-            raise ValueError("the joint head needs an all-categorical action space; use autoregressive for Box actions")
+            raise ValueError(
+                "the joint head needs an all-categorical action space; bin continuous dimensions "
+                "(continuous='bins') or use autoregressive"
+            )
         if spec.num_joint_values > MAX_JOINT_VALUES:
             raise ValueError(
                 f"the joint head supports at most {MAX_JOINT_VALUES} joint actions, this space has {spec.num_joint_values}"

@@ -6,10 +6,11 @@
     decoder    p(a | o, z)  factorised over dimensions: within one z the dimensions are independent, and z carries
                             the correlation between them (which mode the expert chose)
 
-Training maximises the beta-weighted ELBO, E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z|o)). The categorical latent
-is relaxed with a straight-through Gumbel-softmax whose temperature is annealed; the Gaussian one uses the
-reparameterisation trick. At test time z is drawn from the prior, never fixed at its mean, so every mode keeps its
-share.
+Training maximises the beta-weighted ELBO, E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z|o)). For a categorical
+latent the expectation is summed exactly over its `latent_size` values (the decoder runs once per value); the paper's
+straight-through Gumbel-softmax estimate, with an annealed temperature, is one option away. The Gaussian latent uses
+the reparameterisation trick. At test time z is drawn from the prior, never fixed at its mean, so every mode keeps
+its share.
 
 Defaults differ from the paper's set-up where our measurements on the synthetic problems (README, "Variational
 defaults") showed it failing: with a fixed uniform prior and beta = 1, training within a few thousand steps fell into
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import torch
+from torch import nn
 from torch.nn import functional as F
 
 from stochact.encoders import mlp
@@ -32,6 +34,10 @@ from stochact.heads.independent import IndependentConfig
 from stochact.spaces import ActionSpec
 
 
+LATENT_EMBEDDING = 32
+"""Width of the categorical latent's embedding at the decoder's input."""
+
+
 @dataclass
 class VariationalConfig(IndependentConfig):
     latent: Literal["auto", "categorical", "gaussian"] = "auto"
@@ -39,6 +45,10 @@ class VariationalConfig(IndependentConfig):
     is continuous (a categorical z cut a continuous family of actions into too few pieces to learn from)."""
     latent_size: int = 8
     """Categories of the categorical latent (at least the number of modes), or dimensions of the Gaussian one."""
+    estimator: Literal["exact", "gumbel"] = "exact"
+    """How E_q[log p(a|o,z)] is computed for a categorical latent: "exact" sums over every z (no gradient noise; on
+    random joints the Gumbel estimate stalled with z encoding too little and emitted combinations off the
+    support), "gumbel" is the paper's one-sample straight-through Gumbel-softmax."""
     prior: Literal["learned", "uniform"] = "learned"
     """p(z | o) from a network (a conditional VAE, Sohn et al. 2015), or the paper's fixed uniform / N(0, I) p(z)."""
     beta: float = 0.1
@@ -58,6 +68,8 @@ class VariationalConfig(IndependentConfig):
             raise ValueError(f"prior must be 'learned' or 'uniform', got {self.prior!r}")
         if self.latent not in ("auto", "categorical", "gaussian"):
             raise ValueError(f"latent must be 'auto', 'categorical' or 'gaussian', got {self.latent!r}")
+        if self.estimator not in ("exact", "gumbel", "marginal"):
+            raise ValueError(f"estimator must be 'exact' or 'gumbel', got {self.estimator!r}")
         if self.latent_size < 1:
             raise ValueError(f"latent_size must be >= 1, got {self.latent_size}")
         if not 0 <= self.kl_warmup <= 1:
@@ -72,6 +84,7 @@ class VariationalConfig(IndependentConfig):
 
 class VariationalHead(Head):
     config_class = VariationalConfig
+    takes_bins = True
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: VariationalConfig):
         super().__init__(feature_dim, spec, config)
@@ -84,7 +97,20 @@ class VariationalHead(Head):
         posterior_out = size if self.latent == "categorical" else 2 * size
         self.posterior = mlp([feature_dim + encoding_width(spec.dims), *config.hidden_sizes, posterior_out])
         self.prior = mlp([feature_dim, *config.hidden_sizes, posterior_out]) if config.prior == "learned" else None
-        self.decoder = Factorized(feature_dim + size, spec, config.hidden_sizes, config.num_components)
+        # A categorical z reaches the decoder through a unit-scale embedding: at the first layer's default scale the
+        # K decoders start out nearly identical, their responsibilities stay uniform, and z is never put to use.
+        self.embedding = None
+        if self.latent == "categorical":
+            self.embedding = nn.Linear(size, LATENT_EMBEDDING, bias=False)
+            nn.init.normal_(self.embedding.weight)
+        embedded = LATENT_EMBEDDING if self.embedding is not None else size
+        self.decoder = Factorized(feature_dim + embedded, spec, config.hidden_sizes, config)
+
+    def initialize_from_data(self, actions: torch.Tensor) -> None:
+        self.decoder.initialize_from_data(actions)
+
+    def _decoder_input(self, features: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return torch.cat([features, z if self.embedding is None else self.embedding(z)], dim=1)
 
     def _posterior(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.posterior(torch.cat([features, encode_actions(self.spec.dims, actions)], dim=1))
@@ -103,16 +129,33 @@ class VariationalHead(Head):
         (q_mean, q_log_var), (p_mean, p_log_var) = posterior.chunk(2, dim=-1), prior.chunk(2, dim=-1)
         return 0.5 * (p_log_var - q_log_var + (q_log_var.exp() + (q_mean - p_mean) ** 2) / p_log_var.exp() - 1).sum(-1)
 
+    def _log_likelihood_per_latent(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log p(a | o, z = k) for every category k of a categorical latent, (B, K), in one decoder pass."""
+        size, batch = self.config.latent_size, len(features)
+        z = torch.eye(size, device=features.device).repeat(batch, 1)  # row b * K + k is category k
+        x = self._decoder_input(features.repeat_interleave(size, dim=0), z)
+        return self.decoder.log_prob(x, actions.repeat_interleave(size, dim=0)).view(batch, size)
+
     def loss(self, features, actions, progress):
         cfg = self.config
         posterior = self._posterior(features, actions)
-        if self.latent == "categorical":
-            temperature = cfg.temperature_start * (cfg.temperature_end / cfg.temperature_start) ** progress
-            z = F.gumbel_softmax(posterior, tau=temperature, hard=True)
+        if self.latent == "categorical" and cfg.estimator == "marginal":
+            joint = F.log_softmax(self._prior(features), dim=-1) + self._log_likelihood_per_latent(features, actions)
+            nll = -torch.logsumexp(joint, dim=-1).mean()
+            true_posterior = F.softmax(joint.detach(), dim=-1)
+            fit = -(true_posterior * F.log_softmax(posterior, dim=-1)).sum(-1).mean()
+            return nll + fit, {"nll": nll.item(), "posterior_fit": fit.item()}
+        if self.latent == "categorical" and cfg.estimator == "exact":
+            q = F.softmax(posterior, dim=-1)
+            nll = -(q * self._log_likelihood_per_latent(features, actions)).sum(-1).mean()
         else:
-            mean, log_var = posterior.chunk(2, dim=-1)
-            z = mean + (0.5 * log_var).exp() * torch.randn_like(mean)
-        nll = -self.decoder.log_prob(torch.cat([features, z], dim=1), actions).mean()
+            if self.latent == "categorical":
+                temperature = cfg.temperature_start * (cfg.temperature_end / cfg.temperature_start) ** progress
+                z = F.gumbel_softmax(posterior, tau=temperature, hard=True)
+            else:
+                mean, log_var = posterior.chunk(2, dim=-1)
+                z = mean + (0.5 * log_var).exp() * torch.randn_like(mean)
+            nll = -self.decoder.log_prob(self._decoder_input(features, z), actions).mean()
         kl = self._kl(posterior, self._prior(features)).mean()
         weight = cfg.beta * min(1.0, progress / cfg.kl_warmup) if cfg.kl_warmup > 0 else cfg.beta
         return nll + weight * kl, {"nll": nll.item(), "kl": kl.item(), "kl_weight": weight}
@@ -121,17 +164,12 @@ class VariationalHead(Head):
         """The ELBO per row (with beta = 1): a lower bound on log p(a|o), exact in expectation for a categorical z."""
         posterior = self._posterior(features, actions)
         if self.latent == "categorical":
-            q = F.softmax(posterior, dim=-1)  # (B, K)
-            eye = torch.eye(self.config.latent_size, device=features.device)
-            expected = sum(
-                q[:, k] * self.decoder.log_prob(torch.cat([features, eye[k].expand(len(features), -1)], 1), actions)
-                for k in range(self.config.latent_size)
-            )
+            expected = (F.softmax(posterior, dim=-1) * self._log_likelihood_per_latent(features, actions)).sum(-1)
         else:
             mean, log_var = posterior.chunk(2, dim=-1)
             noise = torch.randn(16, *mean.shape, generator=torch.Generator().manual_seed(0)).to(features.device)
             expected = torch.stack(
-                [self.decoder.log_prob(torch.cat([features, mean + (0.5 * log_var).exp() * e], 1), actions) for e in noise]
+                [self.decoder.log_prob(self._decoder_input(features, mean + (0.5 * log_var).exp() * e), actions) for e in noise]
             ).mean(0)
         return expected - self._kl(posterior, self._prior(features))
 
@@ -144,4 +182,4 @@ class VariationalHead(Head):
         else:
             mean, log_var = prior.chunk(2, dim=-1)
             z = mean + (0.5 * log_var).exp() * normal((batch, size), generator, features.device)
-        return self.decoder.sample(torch.cat([features, z], dim=1), generator)
+        return self.decoder.sample(self._decoder_input(features, z), generator)
