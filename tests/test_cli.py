@@ -121,3 +121,16 @@ def test_checkpoint_that_does_not_fit_the_task(tmp_path, grid_run):
     _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "task.json is missing")
     (tmp_path / "task.json").write_text("{}")
     _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "task.json is damaged")
+
+
+def test_eval_records_the_success_signal_and_time_limit(grid_run):
+    run = grid_run / "run"
+    args = ("eval", run, "-n", 2, "--num-envs", 1, "--no-fidelity", "--no-progress")
+    result = _run(*args, "--success-key", "is_success", "--max-steps", 4)
+    assert result.exit_code == 0, result.output
+    report = json.loads((run / "eval.json").read_text())
+    assert (report["success_key"], report["success_source"], report["max_steps"]) == ("is_success", "info['is_success']", 4)
+    assert all(r["steps"] <= 4 for r in report["records"])  # the grid's goal is 6 steps away: none succeeds
+    assert report["successes"] == 0 and sum(report["failures"].values()) == 2
+    _assert_one_line_error(_run(*args, "--success-key", "goal"), "never reported info['goal']")
+    _assert_one_line_error(_run(*args, "--success-key", "is_success", "--success-reward", 1), "not both")

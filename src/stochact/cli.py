@@ -37,6 +37,12 @@ TASK_FILE = "task.json"
 EVAL_FILE = "eval.json"
 METRICS_FILE = "metrics.jsonl"
 
+SUCCESS_KEY_HELP = (
+    "Info key that reports success, for a task whose signal is none of info['is_success'], info['success'], "
+    "env.is_success()['task'] (its final step's value counts)."
+)
+SUCCESS_REWARD_HELP = "Count an episode as successful once a step's reward reaches this (instead of an info key)."
+
 _USER_ERRORS = (ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
 
 
@@ -80,17 +86,22 @@ def collect(
     seed: int = typer.Option(0, help="Episode i is reset with seed + i."),
     env_kwargs: str = typer.Option("{}", help='JSON keyword arguments for gymnasium.make, e.g. \'{"obs_mode": "state"}\'.'),
     require_success: bool = typer.Option(False, help="Skip failed demonstrations until N succeed."),
+    success_key: Optional[str] = typer.Option(None, help=SUCCESS_KEY_HELP),
+    success_reward: Optional[float] = typer.Option(None, help=SUCCESS_REWARD_HELP),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Record the task's scripted demonstrator into a robomimic-layout HDF5 dataset."""
     from stochact.data.collect import collect as run_collect
+    from stochact.success import SuccessConfig
 
     with _one_line_errors():
         kwargs = _json_object(env_kwargs, "--env-kwargs")
+        success = SuccessConfig(success_key, success_reward)
         _writable_dir(out.parent)
         try:
             summary = run_collect(
-                task, episodes, seed, out, env_kwargs=kwargs, progress=progress, require_success=require_success
+                task, episodes, seed, out, env_kwargs=kwargs, progress=progress, require_success=require_success,
+                success=success,
             )
         except KeyboardInterrupt:
             from stochact.data.hdf5 import load_demonstrations
@@ -165,12 +176,19 @@ def eval_command(
     video: Optional[Path] = typer.Option(None, help="Write a GIF or MP4 of two rollouts here."),
     num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel envs (default: one per CPU core)."),
     fidelity: bool = typer.Option(True, help="Compare with the demonstrator's action distribution."),
+    success_key: Optional[str] = typer.Option(None, help=SUCCESS_KEY_HELP),
+    success_reward: Optional[float] = typer.Option(None, help=SUCCESS_REWARD_HELP),
+    max_steps: Optional[int] = typer.Option(
+        None, min=1, help="Time limit per episode (required for a task registered without one; overrides one)."
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary."""
     from stochact.evaluate import FidelityConfig, evaluate
+    from stochact.success import SuccessConfig
 
     with _one_line_errors():
+        success = SuccessConfig(success_key, success_reward)
         task = read_task(directory)
         policy = stochact.load_policy(directory)
         env_args = task["env_args"]
@@ -182,6 +200,8 @@ def eval_command(
             seed=seed,
             num_envs=num_envs,
             video=video,
+            success=success,
+            max_steps=max_steps,
             fidelity=FidelityConfig() if fidelity else None,
             progress=progress,
         )

@@ -1,13 +1,10 @@
-"""Roll a policy out in its task and measure it: success (Wilson interval), completion time, failures,
-mode entropy, and the joint-action fidelity to the task's demonstrator on the states the policy visits.
+"""Roll a policy out in its task and measure it: success (Wilson interval) judged by the task's own
+convention, returns and episode lengths, completion time, failures, mode entropy, and the joint-action
+fidelity to the task's demonstrator on the states the policy visits.
 
-Rollouts run in Gymnasium vector envs with autoreset disabled: every env slot is reset explicitly with the
-next episode's seed (seed + i), so the evaluated seeds are exactly seed, ..., seed + episodes - 1 whatever
-the number of workers, and each episode is counted exactly once. The policy is called once per step on
-the whole batch. (Its random draws depend on the batch layout, so results are reproducible for a fixed
-`num_envs`, not across different ones.) Workers are started with "spawn" (a forked MuJoCo GL context or
-torch thread pool is unsafe), so a script that evaluates with more than one env needs Python's
-`if __name__ == "__main__":` guard.
+The episodes themselves run in vector envs (`stochact.rollout`); success is judged as `stochact.success`
+describes, and where an env reports no success signal the result says so (`success_rate` None) instead of
+scoring it 0%.
 """
 
 from __future__ import annotations
@@ -16,34 +13,26 @@ import json
 import math
 import os
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Callable, Mapping
 
 import gymnasium
 import numpy as np
 import torch
 from gymnasium import spaces
-from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
-from tqdm import tqdm
 
 import stochact
 from stochact.analysis.fidelity import continuous_off_support_rate, energy_distance, off_support_rate, total_variation
 from stochact.data.collect import env_action, expert_seed, make_env
 from stochact.experts.base import Expert
+from stochact.rollout import EpisodeRecord, SamplingPolicy, run_episodes
+from stochact.success import BUILTIN_CONVENTIONS, JudgeSuccess, SuccessConfig
 
-TIMEOUT = "timeout"
-"""Failure reason of an episode cut by the env's TimeLimit (truncated without success)."""
-
-
-class SamplingPolicy(Protocol):
-    """What evaluation needs from a policy (`stochact.make_policy` / `load_policy` return one)."""
-
-    observation_space: spaces.Space
-    action_space: spaces.Space
-
-    def sample(self, observations: Any, generator: torch.Generator | None = None) -> np.ndarray: ...
+SUCCESS_NOT_REPORTED = "success_not_reported"
+"""Failure reason of an episode in which the env reported no success while it did in others of the run
+(an env that reports success only when it happens)."""
 
 
 @dataclass(frozen=True)
@@ -64,22 +53,6 @@ class FidelityConfig:
         for name in ("episodes", "samples", "max_states"):
             if getattr(self, name) < 1:
                 raise ValueError(f"FidelityConfig.{name} must be >= 1, got {getattr(self, name)}")
-
-
-@dataclass
-class EpisodeRecord:
-    """One evaluation episode."""
-
-    episode: int
-    seed: int
-    success: bool
-    steps: int
-    duration_s: float
-    mode: str | None
-    failure: str | None
-    """None on success, "timeout" on truncation, else the env's info["failure"] (or "terminated")."""
-    path: list[list[float]] | None = None
-    """Positions along the episode (info["position"], else obs["ee_pos"]), when the task exposes them."""
 
 
 @dataclass
@@ -105,7 +78,7 @@ class FidelityResult:
 
 @dataclass
 class EvalResult:
-    """Every number `stochact eval` reports; `to_json`/`from_json` round-trip it."""
+    """Every number `stochact eval` reports; `to_json`/`from_json` round-trip it (and read older files)."""
 
     env_name: str
     env_kwargs: dict[str, Any]
@@ -113,15 +86,37 @@ class EvalResult:
     episodes: int
     seed: int
     num_envs: int
-    successes: int
-    success_rate: float
-    success_ci95: tuple[float, float]
+    max_steps: int | None
+    """The time limit imposed on the env (`--max-steps`); None: its registered one."""
+    success_key: str | None
+    """The info key the user named for success (`--success-key`), if any."""
+    success_reward_threshold: float | None
+    """The reward the user said means success (`--success-reward`), if any."""
+    success_source: str | None
+    """The convention that judged success (`stochact.success`); None when the env reported none."""
+    successes: int | None
+    success_rate: float | None
+    """None when the env reported no success signal: there is no rate to give, not a rate of 0."""
+    success_ci95: tuple[float, float] | None
     """Wilson score interval for the success probability."""
+    return_mean: float | None
+    """Mean of the episodes' summed rewards (None only in files written before returns were recorded)."""
+    return_std: float | None
+    """Sample standard deviation of the same; None with fewer than two episodes."""
+    length_mean: float | None
+    """Mean episode length in steps (None only in files written before lengths were summarised)."""
+    length_std: float | None
+    dt: float | None
+    """The env's seconds per step; None when it has no `dt`, and times are then given in steps only."""
+    completion_steps_mean: float | None
+    """Mean step at which successful episodes succeeded (`EpisodeRecord.success_step`); None without successes."""
+    completion_steps_std: float | None
     completion_time_mean_s: float | None
-    """Mean of steps x env dt over successful episodes; None without successes."""
+    """The same in seconds (steps x dt); None without successes or without dt."""
     completion_time_std_s: float | None
     """Sample standard deviation of the same; None with fewer than two successes."""
     failures: dict[str, int]
+    """Unsuccessful episodes per reason (`stochact.success.failure_reason`); empty without a success signal."""
     modes: dict[str, int]
     """Successful episodes per mode (all of the task's MODES listed, zeros included)."""
     mode_entropy: float | None
@@ -141,8 +136,11 @@ class EvalResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
-        data = dict(data)
-        data["success_ci95"] = tuple(data["success_ci95"])
+        """Rebuild a result, including older eval.json files (fields they lack get `_ADDED_FIELDS`) and the
+        reproduction's records (keys beside the result's own, such as training time, are ignored)."""
+        names = {f.name for f in fields(cls)}
+        data = {**_ADDED_FIELDS, **{k: v for k, v in data.items() if k in names}}
+        data["success_ci95"] = tuple(data["success_ci95"]) if data["success_ci95"] is not None else None
         data["fidelity"] = FidelityResult(**data["fidelity"]) if data.get("fidelity") else None
         data["records"] = [EpisodeRecord(**record) for record in data.get("records", [])]
         return cls(**data)
@@ -153,14 +151,29 @@ class EvalResult:
 
     def summary(self) -> str:
         """A few human-readable lines."""
-        low, high = self.success_ci95
-        lines = [
-            f"{self.env_name}: success {self.successes}/{self.episodes} = {self.success_rate:.0%} "
-            f"(95% CI {low:.0%}-{high:.0%})"
-        ]
+        if self.success_rate is None:
+            conventions = ", ".join(c.name for c in BUILTIN_CONVENTIONS)
+            lines = [
+                f"{self.env_name}: no success signal (the env reports none of {conventions}); "
+                "returns and episode lengths only (name one with --success-key KEY or --success-reward R)"
+            ]
+        else:
+            low, high = self.success_ci95
+            lines = [
+                f"{self.env_name}: success {self.successes}/{self.episodes} = {self.success_rate:.0%} "
+                f"(95% CI {low:.0%}-{high:.0%}) by {self.success_source}"
+            ]
+        if self.return_mean is not None:
+            lines.append(
+                f"return {self.return_mean:.3g}{_spread(self.return_std, '.3g')}, "
+                f"episode length {self.length_mean:.1f}{_spread(self.length_std, '.1f')} steps"
+            )
         if self.completion_time_mean_s is not None:
-            spread = f" ± {self.completion_time_std_s:.1f}" if self.completion_time_std_s is not None else ""
+            spread = _spread(self.completion_time_std_s, ".1f")
             lines.append(f"completion time {self.completion_time_mean_s:.1f}{spread} s (successful episodes)")
+        elif self.completion_steps_mean is not None:
+            spread = _spread(self.completion_steps_std, ".1f")
+            lines.append(f"completion time {self.completion_steps_mean:.1f}{spread} steps (successful episodes; the env has no dt)")
         if self.failures:
             lines.append("failures: " + ", ".join(f"{k} {v}" for k, v in sorted(self.failures.items())))
         if self.mode_entropy is not None:
@@ -171,6 +184,32 @@ class EvalResult:
             off = f", off-support {f.off_support_rate:.1%}" if f.off_support_rate is not None else ""
             lines.append(f"{f.metric} to demonstrator {f.mean:.3f} (floor {f.floor:.3f}) over {f.states} states{off}")
         return "\n".join(lines)
+
+
+_ADDED_FIELDS: dict[str, Any] = {
+    "max_steps": None,
+    "success_key": None,
+    "success_reward_threshold": None,
+    "success_source": BUILTIN_CONVENTIONS[0].name,  # before conventions were told apart, only it was read
+    "return_mean": None,
+    "return_std": None,
+    "length_mean": None,
+    "length_std": None,
+    "dt": None,
+    "completion_steps_mean": None,
+    "completion_steps_std": None,
+}
+"""What an eval.json written before these fields existed means by leaving them out."""
+
+
+def _spread(std: float | None, spec: str) -> str:
+    return f" ± {std:{spec}}" if std is not None else ""
+
+
+def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
+    """Mean (None without values) and sample standard deviation (None with fewer than two)."""
+    array = np.asarray(values, dtype=np.float64)
+    return (float(array.mean()) if len(array) else None, float(array.std(ddof=1)) if len(array) > 1 else None)
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
@@ -204,6 +243,8 @@ def evaluate(
     num_envs: int | None = None,
     video: str | os.PathLike | None = None,
     *,
+    success: SuccessConfig = SuccessConfig(),
+    max_steps: int | None = None,
     fidelity: FidelityConfig | None = FidelityConfig(),
     video_episodes: int = 2,
     expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
@@ -211,7 +252,9 @@ def evaluate(
 ) -> EvalResult:
     """Roll `policy` out for `episodes` episodes of `env_name` (a Gymnasium id, possibly `module:EnvId`).
 
-    `num_envs` defaults to one env per CPU core (at most `episodes`); 1 runs in-process. Fidelity is
+    `num_envs` defaults to one env per CPU core (at most `episodes`); 1 runs in-process. `success` names
+    the success signal where the env's is not a built-in convention. `max_steps` imposes a time limit
+    (required for an env registered without one, which might otherwise never end an episode). Fidelity is
     skipped when `fidelity` is None or `expert_fn` has no demonstrator for the task. `video` (.gif or
     .mp4) records the first `video_episodes` episodes of a separate single-env pass.
     """
@@ -219,27 +262,43 @@ def evaluate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if num_envs is not None and num_envs < 1:
         raise ValueError(f"num_envs must be >= 1 or None (one per CPU core), got {num_envs}")
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1 or None (the env's own time limit), got {max_steps}")
     env_kwargs = dict(env_kwargs or {})
-    probe = make_env(env_name, env_kwargs)
+    make_kwargs = env_kwargs if max_steps is None else {**env_kwargs, "max_episode_steps": max_steps}
+    probe = make_env(env_name, make_kwargs)
     try:
         check_compatible(policy.observation_space, probe.observation_space, "observation")
         check_compatible(policy.action_space, probe.action_space, "action")
+        if getattr(probe.spec, "max_episode_steps", None) is None:
+            raise ValueError(f"{env_name} has no registered time limit, so an episode may never end; pass --max-steps N (max_steps=N)")
         known_modes = tuple(getattr(probe.unwrapped, "MODES", ()))
-        dt = float(getattr(probe.unwrapped, "dt", 1.0))
+        dt = getattr(probe.unwrapped, "dt", None)
+        dt = None if dt is None else float(dt)
     finally:
         probe.close()
     num_envs = min(num_envs or os.cpu_count() or 1, episodes)
-    records = _vector_rollouts(policy, env_name, env_kwargs, episodes, seed, num_envs, dt, progress)
+    records, sources = run_episodes(
+        policy, partial(_judged_env, env_name, make_kwargs, success), episodes, seed, num_envs, dt,
+        f"eval {env_name}" if progress else None,
+    )
 
+    judged = any(r.success is not None for r in records)
     successes = [r for r in records if r.success]
-    times = np.array([r.duration_s for r in successes])
-    failures = Counter(r.failure for r in records if not r.success)
+    failures = Counter(r.failure for r in records if r.success is False)
+    if judged:
+        failures.update(SUCCESS_NOT_REPORTED for r in records if r.success is None)
     modes = Counter(r.mode for r in successes if r.mode is not None)
+    return_mean, return_std = _mean_std([r.episode_return for r in records])
+    length_mean, length_std = _mean_std([r.steps for r in records])
+    completion_steps = [r.success_step for r in successes]
+    steps_mean, steps_std = _mean_std(completion_steps)
+    time_mean, time_std = _mean_std([step * dt for step in completion_steps] if dt is not None else [])
     fidelity_result = None
     if fidelity is not None:
-        fidelity_result = measure_fidelity(policy, env_name, env_kwargs, seed, fidelity, expert_fn)
+        fidelity_result = measure_fidelity(policy, env_name, make_kwargs, seed, fidelity, expert_fn)
     if video is not None:
-        record_video(policy, env_name, env_kwargs, video, seed, video_episodes)
+        record_video(policy, env_name, make_kwargs, video, seed, video_episodes)
     return EvalResult(
         env_name=env_name,
         env_kwargs=env_kwargs,
@@ -247,17 +306,33 @@ def evaluate(
         episodes=episodes,
         seed=seed,
         num_envs=num_envs,
-        successes=len(successes),
-        success_rate=len(successes) / episodes,
-        success_ci95=wilson_interval(len(successes), episodes),
-        completion_time_mean_s=float(times.mean()) if len(times) else None,
-        completion_time_std_s=float(times.std(ddof=1)) if len(times) > 1 else None,
+        max_steps=max_steps,
+        success_key=success.key,
+        success_reward_threshold=success.reward_threshold,
+        success_source=", ".join(sorted(sources)) or None,
+        successes=len(successes) if judged else None,
+        success_rate=len(successes) / episodes if judged else None,
+        success_ci95=wilson_interval(len(successes), episodes) if judged else None,
+        return_mean=return_mean,
+        return_std=return_std,
+        length_mean=length_mean,
+        length_std=length_std,
+        dt=dt,
+        completion_steps_mean=steps_mean,
+        completion_steps_std=steps_std,
+        completion_time_mean_s=time_mean,
+        completion_time_std_s=time_std,
         failures=dict(sorted(failures.items())),
         modes={mode: modes.get(mode, 0) for mode in known_modes} | dict(modes),
         mode_entropy=mode_entropy([r.mode for r in successes], known_modes),
         fidelity=fidelity_result,
         records=records,
     )
+
+
+def _judged_env(env_name: str, env_kwargs: Mapping[str, Any], success: SuccessConfig) -> gymnasium.Env:
+    """One rollout worker's env (module level, so spawned workers can unpickle it)."""
+    return JudgeSuccess(make_env(env_name, env_kwargs), success)
 
 
 def check_compatible(policy_space: spaces.Space, env_space: spaces.Space, what: str) -> None:
@@ -293,96 +368,6 @@ def _space_mismatch(a: spaces.Space, b: spaces.Space, where: str = "") -> str | 
             return f"{where or 'Box'} has shape {a.shape} {a.dtype} (policy) vs {b.shape} {b.dtype} (task)"
         return None
     return None if a == b else f"{where or 'space'} is {a} (policy) vs {b} (task)"
-
-
-def _make_vector_env(env_name: str, env_kwargs: dict[str, Any], num_envs: int) -> gymnasium.vector.VectorEnv:
-    env_fns = [partial(make_env, env_name, env_kwargs)] * num_envs
-    if num_envs == 1:
-        return SyncVectorEnv(env_fns, autoreset_mode=AutoresetMode.DISABLED)
-    # spawn, not fork: the parent may hold a MuJoCo GL context or torch threads, neither survives a fork.
-    return AsyncVectorEnv(env_fns, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
-
-
-def _vector_actions(actions: np.ndarray, space: spaces.Space) -> Any:
-    """Policy output (B, D) -> the batched action a vector env over `space` steps with."""
-    if isinstance(space, spaces.Discrete):
-        return actions.reshape(len(actions)).astype(space.dtype)
-    if isinstance(space, spaces.Tuple):
-        rows = [env_action(row, space) for row in actions]
-        return tuple(np.stack([row[i] for row in rows]) for i in range(len(space.spaces)))
-    return actions
-
-
-def _info_at(infos: dict[str, Any], key: str, index: int, default: Any = None) -> Any:
-    """Env `index`'s value of `key` in a vector env's batched info dict."""
-    if key in infos and infos.get(f"_{key}", np.ones(index + 1, bool))[index]:
-        value = infos[key][index]
-        return value.item() if isinstance(value, np.generic) else value
-    return default
-
-
-def _position(infos: dict[str, Any], obs: Any, index: int) -> list[float] | None:
-    position = _info_at(infos, "position", index)
-    if position is None and isinstance(obs, dict) and "ee_pos" in obs:
-        position = obs["ee_pos"][index]
-    return None if position is None else [round(float(x), 4) for x in np.ravel(position)]
-
-
-def _vector_rollouts(policy, env_name, env_kwargs, episodes, seed, num_envs, dt, progress) -> list[EpisodeRecord]:
-    envs = _make_vector_env(env_name, env_kwargs, num_envs)
-    generator = torch.Generator().manual_seed(seed)
-    records: list[EpisodeRecord | None] = [None] * episodes
-    slot_episode = list(range(num_envs))  # episode id each slot is running; -1 once the slot is idle
-    next_episode = num_envs
-    steps = np.zeros(num_envs, dtype=np.int64)
-    try:
-        obs, infos = envs.reset(seed=[seed + i for i in range(num_envs)])
-        paths = [[p] if (p := _position(infos, obs, j)) is not None else [] for j in range(num_envs)]
-        with tqdm(total=episodes, desc=f"eval {env_name}", unit="ep", disable=not progress) as bar:
-            while next_episode < episodes or any(e >= 0 for e in slot_episode):
-                actions = policy.sample(obs, generator=generator)
-                obs, _, terminated, truncated, infos = envs.step(_vector_actions(actions, envs.single_action_space))
-                steps += 1
-                done = np.logical_or(terminated, truncated)
-                for j in range(num_envs):
-                    if slot_episode[j] < 0:
-                        continue
-                    if (p := _position(infos, obs, j)) is not None:
-                        paths[j].append(p)
-                    if not done[j]:
-                        continue
-                    success = bool(_info_at(infos, "is_success", j, False))
-                    failure = None
-                    if not success:
-                        failure = TIMEOUT if truncated[j] and not terminated[j] else (
-                            _info_at(infos, "failure", j) or "terminated")
-                    episode = slot_episode[j]
-                    records[episode] = EpisodeRecord(
-                        episode=episode,
-                        seed=seed + episode,
-                        success=success,
-                        steps=int(steps[j]),
-                        duration_s=round(float(steps[j]) * dt, 6),
-                        mode=_info_at(infos, "mode", j),
-                        failure=failure,
-                        path=paths[j] or None,
-                    )
-                    bar.update(1)
-                    slot_episode[j] = next_episode if next_episode < episodes else -1
-                    next_episode += slot_episode[j] >= 0
-                if done.any():
-                    # Finished slots start their next episode; idle slots restart unseeded and are ignored.
-                    reset_seeds = [seed + slot_episode[j] if done[j] and slot_episode[j] >= 0 else None
-                                   for j in range(num_envs)]
-                    obs, reset_infos = envs.reset(seed=reset_seeds, options={"reset_mask": done})
-                    for j in np.flatnonzero(done):
-                        steps[j] = 0
-                        p = _position(reset_infos, obs, j)
-                        paths[j] = [p] if p is not None else []
-    finally:
-        envs.close()
-    assert all(r is not None for r in records), "every episode is recorded exactly once"
-    return records  # type: ignore[return-value]
 
 
 def _repeat(obs: Any, n: int) -> Any:

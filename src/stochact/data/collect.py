@@ -16,6 +16,7 @@ import stochact
 from stochact.data.hdf5 import DemoWriter
 from stochact.experts.base import Expert
 from stochact.spaces import ActionSpec
+from stochact.success import JudgeSuccess, SuccessConfig, judgement_in
 
 _EXPERT_STREAM = 0x5EED_E4
 """Mixed into each episode seed for the demonstrator's generator, so it never shares the env's stream."""
@@ -49,6 +50,7 @@ def collect(
     *,
     require_success: bool = False,
     max_attempts: int | None = None,
+    success: SuccessConfig = SuccessConfig(),
     expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
 ) -> CollectSummary:
     """Run `task`'s demonstrator for `episodes` episodes and write them to `out` (robomimic HDF5).
@@ -57,7 +59,8 @@ def collect(
     each stored episode is reproducible from its `seed` attribute alone. Each episode is flushed as it
     finishes: an interrupted run keeps every finished episode. With `require_success`, failed episodes
     are skipped (their seeds are used up) until `episodes` successes, at most `max_attempts`
-    (default 10 × episodes) episodes in all. `expert_fn` builds the demonstrator (a task outside stochact
+    (default 10 × episodes) episodes in all. Success is judged as `stochact eval` judges it (`success`
+    names the signal where the env's is not a built-in convention). `expert_fn` builds the demonstrator (a task outside stochact
     brings its own).
     """
     if episodes < 1:
@@ -66,7 +69,7 @@ def collect(
     if max_attempts < episodes:
         raise ValueError(f"max_attempts ({max_attempts}) must be >= episodes ({episodes})")
     env_kwargs = dict(env_kwargs or {})
-    env = make_env(task, env_kwargs)
+    env = JudgeSuccess(make_env(task, env_kwargs), success)
     successes = samples = attempts = 0
     modes: Counter[str] = Counter()
     try:
@@ -85,7 +88,13 @@ def collect(
                 episode_seed = seed + attempts
                 attempts += 1
                 observations, actions, rewards, info = run_expert_episode(env, episode_seed, expert_fn)
-                success = bool(info.get("is_success", False))
+                judged = judgement_in(info).success
+                if require_success and judged is None:
+                    raise ValueError(
+                        f"{task} reports no success signal, so require_success cannot tell which episodes to keep; "
+                        "name one with a success key or reward threshold"
+                    )
+                success = bool(judged)
                 if require_success and not success:
                     continue
                 mode = info.get("mode")
