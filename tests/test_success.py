@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
+from gymnasium import spaces
 
 from stochact.data.collect import collect
 from stochact.data.hdf5 import load_demonstrations
 from stochact.evaluate import EvalResult, evaluate
-from stochact.success import SuccessConfig, as_success
+from stochact.success import JudgeSuccess, Judgement, SuccessConfig, as_success, judgement_in
 from tests.success_envs import GOAL, LIMIT, CorridorPolicy, make_corridor_expert
 
 CORRIDOR = "tests.success_envs:Corridor-v0"
@@ -80,6 +82,29 @@ def test_no_success_signal_reports_returns_and_lengths_instead_of_a_rate(tmp_pat
 def test_a_named_key_the_env_never_reports_is_an_error_naming_its_keys():
     with pytest.raises(ValueError, match=r"never reported info\['goal'\].*'is_success'"):
         _eval({}, success=SuccessConfig(key="goal"))
+
+
+class _LateIsSuccess(gymnasium.Env):
+    """Reports info["success"] at every step, and info["is_success"] (disagreeing) only at the last, the third."""
+
+    observation_space, action_space = spaces.Box(0.0, 1.0, (1,), np.float32), spaces.Discrete(1)
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        info = {"success": 1.0} | ({"is_success": False} if self.t == 3 else {})
+        return np.zeros(1, np.float32), 0.0, self.t == 3, False, info
+
+
+def test_the_first_convention_reported_in_the_episode_decides():
+    env = JudgeSuccess(_LateIsSuccess())
+    env.reset()
+    verdicts = [judgement_in(env.step(0)[-1]) for _ in range(3)]
+    assert verdicts[1] == Judgement(True, 1, "info['success']")
+    assert verdicts[2] == Judgement(False, None, "info['is_success']")
 
 
 def test_success_values_may_be_booleans_or_numbers():

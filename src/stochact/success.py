@@ -145,9 +145,10 @@ class _Tracker:
 class JudgeSuccess(gymnasium.Wrapper):
     """Adds the episode's `Judgement` so far to every step's info under `JUDGEMENT_KEY`.
 
-    Every convention is tracked, and the first (in order) the env reported during the episode decides, so
-    an env that reports a later convention at every step and an earlier one only at its last is still
-    judged by the earlier one. With a user-named key, an episode that ends without it is an error.
+    The first convention (in order) that the env reported during the episode decides: an env that reports
+    a later convention at every step and an earlier one only at its last is still judged by the earlier
+    one, and a later one is not consulted once an earlier one has reported. With a user-named key, an
+    episode that ends without it is an error.
     """
 
     def __init__(self, env: gymnasium.Env, config: SuccessConfig = SuccessConfig()):
@@ -167,6 +168,8 @@ class JudgeSuccess(gymnasium.Wrapper):
         self._steps += 1
         for tracker in self._trackers:
             tracker.update(self._steps, tracker.convention.read(self.env, info, reward))
+            if tracker.reported:
+                break  # it decides the episode: the later conventions are not needed
         judgement = self.judgement()
         if self.config.key is not None and judgement.success is None and (terminated or truncated):
             raise ValueError(
