@@ -1,0 +1,318 @@
+"""Demonstrators for two Gymnasium-Robotics tasks nobody here wrote: FetchPickAndPlace and FetchPush.
+
+Both read the simulator (grip site, block, goal, finger joints, grip velocity) through the env's own
+`_utils`, never only the observation, and both are Markov in that state: `sample(n)` is n independent
+draws of the next action given the state now, and reads the simulator without changing it.
+
+The Fetch action is a mocap step: xyz in [-1, 1] moves the target by up to 5 cm (the grip follows
+about 3.2 cm a step at full deflection), the fourth entry opens (> 0) or closes the fingers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium
+import numpy as np
+
+from stochact.experts.base import Expert
+
+_FINGER_JOINTS = ("robot0:l_gripper_finger_joint", "robot0:r_gripper_finger_joint")
+
+
+@dataclass(frozen=True)
+class FetchState:
+    """What a demonstrator reads off the simulator, in metres (world frame)."""
+
+    grip: np.ndarray
+    """(3,) the grip site between the fingertips' pads."""
+    grip_velocity: np.ndarray
+    """(3,) m/s."""
+    block: np.ndarray
+    """(3,) the block's centre."""
+    block_velocity: np.ndarray
+    """(3,) m/s."""
+    goal: np.ndarray
+    """(3,) where the block's centre must end up (within 5 cm)."""
+    finger_width: float
+    """Sum of the two finger joints: 0 closed, about 0.1 wide open, about 0.05 around the block."""
+    table_height: float
+    """The block's centre height when it rests on the table."""
+
+
+def read_state(env: gymnasium.Env) -> FetchState:
+    """The Fetch env's state, read without stepping or changing it."""
+    model, data, utils = env.model, env.data, env._utils
+    return FetchState(
+        grip=utils.get_site_xpos(model, data, "robot0:grip").copy(),
+        grip_velocity=utils.get_site_xvelp(model, data, "robot0:grip").copy(),
+        block=utils.get_site_xpos(model, data, "object0").copy(),
+        block_velocity=utils.get_site_xvelp(model, data, "object0").copy(),
+        goal=np.array(env.goal, dtype=np.float64),
+        finger_width=float(sum(utils.get_joint_qpos(model, data, name)[0] for name in _FINGER_JOINTS)),
+        table_height=float(env.height_offset),
+    )
+
+
+def _check_count(n: int) -> None:
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"sample(n) needs a whole number of draws n >= 1, got {n!r}")
+
+
+class PickAndPlaceExpert(Expert):
+    """A person on a keyboard: one arrow key at a time, tapped (0.3) near the target or held (1) far from it.
+
+    Each step presses one key, chosen uniformly among the axes that still need moving, so the order
+    differs between demonstrations and no two axes ever move together; the gripper key is always held
+    (open while approaching, closed from the grasp on). It lines up 7 cm above the block, descends
+    onto it, closes, lifts the block 3 cm clear of the table, carries it to the goal (which may be up
+    to 45 cm in the air) and holds it there.
+
+    Every order of the allowed keys is safe: the block is approached from above only once lined up and
+    carried sideways only once lifted, so the axes that may move together never collide. The
+    per-dimension marginals therefore give diagonal moves and idle steps, which cost time but no
+    physical failure: this task has no harmful combination of its modes.
+    """
+
+    COARSE = 0.02
+    """|error| (m) above which a key is held (1, ~3.2 cm a step); below it the key is tapped (0.3, ~0.9 cm)."""
+    FINE = 0.3
+    TOLERANCE = 0.006
+    """|error| (m) under which an axis needs no moving while lining up with the block."""
+    CARRY_TOLERANCE = 0.012
+    """The same while carrying: the goal counts within 5 cm of the block's centre."""
+    HOVER = 0.07
+    """Height (m) above the block's centre to line up at: the open fingertips 2.6 cm above its top."""
+    LIFT = 0.03
+    """Height (m) the block is lifted off the table before it moves sideways."""
+    OPEN_WIDTH = 0.07
+    """Finger width (m) above which the fingers pass either side of the 5 cm block."""
+    HELD_OFFSET = 0.02
+    """How far (m, per axis) the block's centre may be from the grip site while held."""
+
+    def sample(self, n: int) -> np.ndarray:
+        _check_count(n)
+        target, gripper, tolerance = self._plan(read_state(self.env))
+        keys = np.where(np.abs(target) > self.COARSE, 1.0, self.FINE) * np.sign(target)
+        moving = np.flatnonzero(np.abs(target) > tolerance)
+        actions = np.zeros((n, 4), dtype=self.env.action_space.dtype)
+        actions[:, 3] = gripper
+        if len(moving):
+            axes = self.np_random.choice(moving, size=n)
+            actions[np.arange(n), axes] = keys[axes]
+        return actions
+
+    def _plan(self, s: FetchState) -> tuple[np.ndarray, float, float]:
+        """(grip displacement still wanted (3,), gripper key, per-axis tolerance) in state `s`."""
+        offset = s.block - s.grip
+        held = s.finger_width < self.OPEN_WIDTH and np.all(np.abs(offset) < self.HELD_OFFSET) and s.finger_width > 0.03
+        if held:
+            to_goal = s.goal - s.block
+            if np.any(np.abs(to_goal[:2]) > self.CARRY_TOLERANCE):  # still to travel: not below the lift height
+                carry_height = max(s.goal[2], s.table_height + self.LIFT)
+                to_goal[2] = carry_height - s.block[2]
+                if s.block[2] < carry_height - self.CARRY_TOLERANCE:
+                    to_goal[:2] = 0.0  # lift clear first
+            return to_goal, -1.0, self.CARRY_TOLERANCE
+        lined_up = np.all(np.abs(offset[:2]) < self.TOLERANCE)
+        if lined_up and abs(offset[2]) < self.TOLERANCE + 0.004:
+            return np.zeros(3), -1.0, self.TOLERANCE  # at the block: close on it
+        open_ = s.finger_width > self.OPEN_WIDTH
+        descend = lined_up and open_
+        return offset + [0.0, 0.0, 0.0 if descend else self.HOVER], 1.0, self.TOLERANCE
+
+
+PUSH_MODES = ("over", "left", "right")
+"""The routes to the block's far side when the straight line there runs through the block."""
+
+
+@dataclass(frozen=True)
+class _BlockFrame:
+    """The grip in the frame of the push: u from the block towards the goal, v to its left."""
+
+    rest: np.ndarray
+    """(2,) where the block will come to rest if let go now (it glides on after a push)."""
+    u: np.ndarray
+    v: np.ndarray
+    along: float
+    """Grip position along u from the block's centre (m); < 0 behind the block."""
+    across: float
+    """Grip position along v (m)."""
+    to_goal: float
+    """Resting place to goal, in the table plane (m)."""
+    tangential_speed: float
+    """The grip's speed round the block's centre (m/s), > 0 anticlockwise (towards +v from ahead)."""
+
+
+GLIDE_TIME = 0.045
+"""Seconds of its current velocity a pushed block glides on once the fingers stop (measured: about
+2.5 cm from 0.6 m/s on the Fetch table)."""
+
+
+def _block_frame(s: FetchState) -> _BlockFrame:
+    rest = s.block[:2] + GLIDE_TIME * s.block_velocity[:2]
+    to_goal = s.goal[:2] - rest
+    distance = float(np.linalg.norm(to_goal))
+    u = to_goal / distance if distance > 1e-9 else np.array([1.0, 0.0])
+    v = np.array([-u[1], u[0]])
+    r = s.grip[:2] - s.block[:2]
+    tangential = float(np.cross(r, s.grip_velocity[:2]) / max(np.linalg.norm(r), 1e-9))
+    return _BlockFrame(rest, u, v, float(r @ u), float(r @ v), distance, tangential)
+
+
+def _segment_distance(start: np.ndarray, end: np.ndarray, point: np.ndarray) -> float:
+    """Distance from `point` to the segment start-end (all (2,))."""
+    d = end - start
+    t = np.clip((point - start) @ d / max(d @ d, 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(start + t * d - point))
+
+
+class PushExpert(Expert):
+    """A person on a joystick: smooth proportional moves that saturate, along curved paths.
+
+    It lines the closed fingers up behind the block (on the far side from the goal) and pushes it
+    to the goal. When the straight line to that spot runs through the block it takes one of three
+    routes (`PUSH_MODES`): "over" (rise to travel height, pass above the block, come down behind
+    it) or "left"/"right" (stay at push height and circle round the block on that side).
+
+    The choice is read back from the state: risen above push height (or rising) is "over"; at push
+    height beside the block, or moving sideways, is that side. Only a grip at push height that is
+    neither (at rest, or heading straight at the block) is undecided, and there it draws a route:
+    "over" with `P_OVER`, else the nearer side more often. The routes differ in x, y and z at once:
+    drawn dimension by dimension, the straight-at-the-block xy of "over" comes with the stay-low z of
+    going round, so the fingers run into the block and shove it away from the goal.
+
+    Each draw has its own gain and jitter, as different people on the joystick would.
+    """
+
+    P_OVER = 0.5
+    PUSH_Z = 0.42
+    """Grip height (m) for pushing: fingertips 2 mm above the table, pads against the block's lower half."""
+    TRAVEL_Z = 0.49
+    """Grip height (m) for passing over the block: fingertips 2 cm above its top."""
+    CLEAR_Z = 0.475
+    """Grip height (m) above which the fingertips clear the block's top."""
+    LIFTED = 0.012
+    """Above PUSH_Z + LIFTED (m) the grip is on its way over."""
+    KEEP_OUT = 0.055
+    """The fingers' centre stays this far (m, in the table plane) from the block's centre when passing
+    at push height: the block's half-diagonal 3.5 cm, the fingers' half-width 1.6 cm, 0.4 cm to spare."""
+    ROUND_RADIUS = 0.07
+    """Radius (m) of the circle the grip follows round the block."""
+    ROUND_LEAD = np.deg2rad(50.0)
+    """How far ahead on that circle (rad) the grip aims: the carrot that makes the path curve."""
+    SIDE = 0.045
+    """|across| (m) from which a grip near the block (closer than BESIDE) is beside it, on that side's route."""
+    BESIDE = 0.09
+    """Grip distance from the block's centre (m) within which its position tells the side it is passing."""
+    ROUND_SPEED = 0.1
+    """Speed round the block (m/s) from which the grip is on that side's route."""
+    RISING_SPEED = 0.15
+    """Upward speed (m/s) from which the grip is on its way over."""
+    BEHIND = 0.065
+    """Where (m behind the block's centre) the grip lines up before pushing."""
+    CONTACT = 0.04
+    """Grip distance (m) behind the block's centre when pushing: pads on the block's face."""
+    ALIGNED = 0.025
+    """|across| (m) within which a grip behind the block pushes; wider, it lines up again (the pads
+    hold the block up to about 3.5 cm off centre)."""
+    PUSH_GAIN = 0.6
+    """The push closes this fraction of the block's remaining way per unit GAIN: gentler near the goal."""
+    DONE = 0.02
+    """Block within this (m) of the goal: stop pushing (success counts within 5 cm; it slides on a little)."""
+    GAIN = 25.0
+    """Stick deflection per metre of error (full deflection from 4 cm)."""
+    GAIN_SPREAD = 0.25
+    """Each draw's gain is GAIN times U(1 - spread, 1 + spread)."""
+    MAX_DEFLECTION = (0.8, 1.0)
+    """Each draw's largest deflection in the table plane, uniform."""
+    JITTER = 0.03
+    """Std of the independent per-axis stick noise."""
+
+    def mode(self) -> str:
+        """The current state's phase: "push", "hold", "direct" (lining up, way clear), a route, or "undecided"."""
+        s = read_state(self.env)
+        return self._phase(s, _block_frame(s))
+
+    def sample(self, n: int) -> np.ndarray:
+        _check_count(n)
+        s = read_state(self.env)
+        frame = _block_frame(s)
+        phase = self._phase(s, frame)
+        if phase == "undecided":
+            routes = self.np_random.choice(len(PUSH_MODES), size=n, p=self._route_probabilities(frame))
+            commands = [self._command(s, frame, route) for route in PUSH_MODES]
+            xy, z, scale = (np.array([c[k] for c in commands])[routes] for k in range(3))
+        else:
+            xy, z, scale = (np.broadcast_to(c, (n,) + np.shape(c)) for c in self._command(s, frame, phase))
+        return self._deflect(xy, z, scale)
+
+    def _phase(self, s: FetchState, f: _BlockFrame) -> str:
+        if f.to_goal < self.DONE:
+            return "hold"
+        low = s.grip[2] < self.PUSH_Z + self.LIFTED and s.grip_velocity[2] < self.RISING_SPEED
+        if not low:
+            return "over"
+        if -self.BEHIND - 0.02 < f.along < -0.02 and abs(f.across) < self.ALIGNED:
+            return "push"
+        if not self._blocked(s, f):
+            return "direct"
+        if abs(f.across) >= self.SIDE and np.hypot(f.along, f.across) < self.BESIDE:
+            return "left" if f.across > 0 else "right"
+        if abs(f.tangential_speed) >= self.ROUND_SPEED:
+            return "left" if f.tangential_speed > 0 else "right"
+        return "undecided"
+
+    def _route_probabilities(self, f: _BlockFrame) -> np.ndarray:
+        """P(over, left, right) at an undecided state: the nearer side is the likelier way round."""
+        p_left = float(np.clip(0.5 + f.across / (4 * self.SIDE), 0.0, 1.0))
+        return np.array([self.P_OVER, (1 - self.P_OVER) * p_left, (1 - self.P_OVER) * (1 - p_left)])
+
+    def _behind(self, s: FetchState, f: _BlockFrame) -> np.ndarray:
+        return s.block[:2] - self.BEHIND * f.u
+
+    def _blocked(self, s: FetchState, f: _BlockFrame) -> bool:
+        """Whether the straight line at push height to the spot behind the block runs into the block."""
+        closest = _segment_distance(s.grip[:2], self._behind(s, f), s.block[:2])
+        return closest < min(self.KEEP_OUT, np.hypot(f.along, f.across) - 1e-4)
+
+    def _command(self, s: FetchState, f: _BlockFrame, phase: str) -> tuple[np.ndarray, float, float]:
+        """(xy error (2,) m, z error m, xy scale in [0, 1]) that the stick follows in `phase`."""
+        to_push_height = self.PUSH_Z - s.grip[2]
+        if phase == "hold":
+            return np.zeros(2), to_push_height, 1.0
+        if phase == "push":
+            # On towards the goal, slowing as the block nears it; sideways corrections weigh double, so
+            # a block drifting off the pads is steered back rather than lost.
+            forward = self.PUSH_GAIN * f.to_goal - self.CONTACT - f.along
+            return forward * f.u - 2.0 * f.across * f.v, to_push_height, 1.0
+        to_behind = self._behind(s, f) - s.grip[:2]
+        if phase == "direct":
+            return to_behind, to_push_height, 1.0
+        distance = float(np.hypot(f.along, f.across))
+        if phase == "over":
+            blocked = distance < self.KEEP_OUT or self._blocked(s, f)
+            if not blocked:
+                return to_behind, to_push_height, 1.0  # past the block: come down behind it
+            # Close in on the block no faster than the fingertips rise above its top.
+            headroom = self.CLEAR_Z - s.grip[2]
+            scale = 1.0 if headroom <= 0 else float(np.clip((distance - self.CONTACT) / headroom, 0.0, 1.0))
+            return to_behind, self.TRAVEL_Z - s.grip[2], scale
+        side = 1.0 if phase == "left" else -1.0
+        aim = np.arctan2(f.across, f.along) + side * self.ROUND_LEAD
+        carrot = s.block[:2] + self.ROUND_RADIUS * (np.cos(aim) * f.u + np.sin(aim) * f.v)
+        return carrot - s.grip[:2], to_push_height, 1.0
+
+    def _deflect(self, xy: np.ndarray, z: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """Per-draw stick deflections (n, 4) from errors xy (n, 2), z (n,) and xy scales (n,)."""
+        n = len(xy)
+        gain = self.GAIN * self.np_random.uniform(1 - self.GAIN_SPREAD, 1 + self.GAIN_SPREAD, size=n)
+        planar = gain[:, None] * xy
+        cap = self.np_random.uniform(*self.MAX_DEFLECTION, size=n)
+        norm = np.linalg.norm(planar, axis=1)
+        planar *= (np.minimum(norm, cap) / np.maximum(norm, 1e-12) * scale)[:, None]
+        actions = np.zeros((n, 4))
+        actions[:, :2] = planar
+        actions[:, 2] = np.clip(gain * z, -1.0, 1.0)
+        actions[:, :3] += self.np_random.normal(0.0, self.JITTER, size=(n, 3))
+        return np.clip(actions, -1.0, 1.0).astype(self.env.action_space.dtype)
