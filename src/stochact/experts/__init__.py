@@ -15,6 +15,9 @@ _EXPERTS: dict[str, str] = {
     "stochact/PickPlace-v0": "stochact.experts.arm:PickPlaceExpert",
     "stochact/DriveStraight-v0": "stochact.experts.car:DriveStraightExpert",
     "stochact/LineFollow-v0": "stochact.experts.car:LineFollowExpert",
+    # Gymnasium-Robotics (the `robotics` extra), made as "gymnasium_robotics:FetchPush-v4".
+    "FetchPickAndPlace-v4": "stochact.experts.fetch:PickAndPlaceExpert",
+    "FetchPush-v4": "stochact.experts.fetch:PushExpert",
 }
 
 

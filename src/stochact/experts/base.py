@@ -43,3 +43,10 @@ class Expert(abc.ABC):
         raise NotImplementedError(
             f"{type(self).__name__} has continuous actions; use sample(n) for draws of its next action"
         )
+
+
+def independent_marginals(draws: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action whose dimensions come from different joint draws (n, D): each column permuted on its
+    own, then the first row. It keeps every per-dimension marginal and breaks their dependence, the
+    baseline an independent-dimension policy reproduces at best."""
+    return rng.permuted(np.asarray(draws), axis=0)[0]

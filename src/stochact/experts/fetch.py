@@ -87,6 +87,10 @@ class PickAndPlaceExpert(Expert):
     """Height (m) the block is lifted off the table before it moves sideways."""
     OPEN_WIDTH = 0.07
     """Finger width (m) above which the fingers pass either side of the 5 cm block."""
+    HELD_WIDTH = 0.03
+    """Finger width (m) below which closed fingers hold nothing (around the block they stay near 0.048)."""
+    GRASP_TOLERANCE = 0.01
+    """|height error| (m) at the block within which the fingers close."""
     HELD_OFFSET = 0.02
     """How far (m, per axis) the block's centre may be from the grip site while held."""
 
@@ -105,7 +109,7 @@ class PickAndPlaceExpert(Expert):
     def _plan(self, s: FetchState) -> tuple[np.ndarray, float, float]:
         """(grip displacement still wanted (3,), gripper key, per-axis tolerance) in state `s`."""
         offset = s.block - s.grip
-        held = s.finger_width < self.OPEN_WIDTH and np.all(np.abs(offset) < self.HELD_OFFSET) and s.finger_width > 0.03
+        held = self.HELD_WIDTH < s.finger_width < self.OPEN_WIDTH and np.all(np.abs(offset) < self.HELD_OFFSET)
         if held:
             to_goal = s.goal - s.block
             if np.any(np.abs(to_goal[:2]) > self.CARRY_TOLERANCE):  # still to travel: not below the lift height
@@ -115,7 +119,7 @@ class PickAndPlaceExpert(Expert):
                     to_goal[:2] = 0.0  # lift clear first
             return to_goal, -1.0, self.CARRY_TOLERANCE
         lined_up = np.all(np.abs(offset[:2]) < self.TOLERANCE)
-        if lined_up and abs(offset[2]) < self.TOLERANCE + 0.004:
+        if lined_up and abs(offset[2]) < self.GRASP_TOLERANCE:
             return np.zeros(3), -1.0, self.TOLERANCE  # at the block: close on it
         open_ = s.finger_width > self.OPEN_WIDTH
         descend = lined_up and open_
@@ -156,7 +160,7 @@ def _block_frame(s: FetchState) -> _BlockFrame:
     u = to_goal / distance if distance > 1e-9 else np.array([1.0, 0.0])
     v = np.array([-u[1], u[0]])
     r = s.grip[:2] - s.block[:2]
-    tangential = float(np.cross(r, s.grip_velocity[:2]) / max(np.linalg.norm(r), 1e-9))
+    tangential = float((r[0] * s.grip_velocity[1] - r[1] * s.grip_velocity[0]) / max(np.linalg.norm(r), 1e-9))
     return _BlockFrame(rest, u, v, float(r @ u), float(r @ v), distance, tangential)
 
 
@@ -171,18 +175,20 @@ class PushExpert(Expert):
     """A person on a joystick: smooth proportional moves that saturate, along curved paths.
 
     It lines the closed fingers up behind the block (on the far side from the goal) and pushes it
-    to the goal. When the straight line to that spot runs through the block it takes one of three
-    routes (`PUSH_MODES`): "over" (rise to travel height, pass above the block, come down behind
-    it) or "left"/"right" (stay at push height and circle round the block on that side).
+    to the goal. When the straight line there at push height runs through the block, it rises to
+    travel height, closes in to a decision point 6 cm from the block's centre and takes one of three
+    routes (`PUSH_MODES`): "over" (straight on above the block, then down behind it) or
+    "left"/"right" (down in front of it and round it on that side at push height, following a
+    point ahead on a circle round the block).
 
-    The choice is read back from the state: risen above push height (or rising) is "over"; at push
-    height beside the block, or moving sideways, is that side. Only a grip at push height that is
-    neither (at rest, or heading straight at the block) is undecided, and there it draws a route:
-    "over" with `P_OVER`, else the nearer side more often. The routes differ in x, y and z at once:
-    drawn dimension by dimension, the straight-at-the-block xy of "over" comes with the stay-low z of
-    going round, so the fingers run into the block and shove it away from the goal.
+    The choice is read back from the state: past the decision point at travel height is "over";
+    coming down in front, beside the block or moving round it is that side. Only a grip resting at
+    travel height at the decision point is undecided, and there it draws a route: "over" with
+    `P_OVER`, else the nearer side more often. The routes differ in x, y and z at once: drawn
+    dimension by dimension, the straight-on xy of "over" comes with the coming-down z of going
+    round, and the fingers land on the block's edge and shove it.
 
-    Each draw has its own gain and jitter, as different people on the joystick would.
+    Each draw has its own gain, largest deflection and jitter, as different people on the joystick would.
     """
 
     P_OVER = 0.5
@@ -193,7 +199,7 @@ class PushExpert(Expert):
     CLEAR_Z = 0.475
     """Grip height (m) above which the fingertips clear the block's top."""
     LIFTED = 0.012
-    """Above PUSH_Z + LIFTED (m) the grip is on its way over."""
+    """Above PUSH_Z + LIFTED (m) the grip has left push height; within LIFTED of TRAVEL_Z it is at travel height."""
     KEEP_OUT = 0.055
     """The fingers' centre stays this far (m, in the table plane) from the block's centre when passing
     at push height: the block's half-diagonal 3.5 cm, the fingers' half-width 1.6 cm, 0.4 cm to spare."""
@@ -207,8 +213,12 @@ class PushExpert(Expert):
     """Grip distance from the block's centre (m) within which its position tells the side it is passing."""
     ROUND_SPEED = 0.1
     """Speed round the block (m/s) from which the grip is on that side's route."""
-    RISING_SPEED = 0.15
-    """Upward speed (m/s) from which the grip is on its way over."""
+    CLIMB_SPEED = 0.15
+    """Vertical speed (m/s) from which the grip counts as rising or coming down."""
+    DECIDE = 0.06
+    """Distance (m) from the block's centre, at travel height, where the grip chooses its route."""
+    DECIDE_WINDOW = 0.01
+    """Half-width (m) of the band round DECIDE in which the choice is still open."""
     BEHIND = 0.065
     """Where (m behind the block's centre) the grip lines up before pushing."""
     CONTACT = 0.04
@@ -230,7 +240,8 @@ class PushExpert(Expert):
     """Std of the independent per-axis stick noise."""
 
     def mode(self) -> str:
-        """The current state's phase: "push", "hold", "direct" (lining up, way clear), a route, or "undecided"."""
+        """The current state's phase: "push", "hold", "direct" (lining up, way clear), "rise" (to the
+        decision point), a route of `PUSH_MODES`, or "undecided"."""
         s = read_state(self.env)
         return self._phase(s, _block_frame(s))
 
@@ -250,18 +261,32 @@ class PushExpert(Expert):
     def _phase(self, s: FetchState, f: _BlockFrame) -> str:
         if f.to_goal < self.DONE:
             return "hold"
-        low = s.grip[2] < self.PUSH_Z + self.LIFTED and s.grip_velocity[2] < self.RISING_SPEED
-        if not low:
-            return "over"
-        if -self.BEHIND - 0.02 < f.along < -0.02 and abs(f.across) < self.ALIGNED:
-            return "push"
-        if not self._blocked(s, f):
-            return "direct"
-        if abs(f.across) >= self.SIDE and np.hypot(f.along, f.across) < self.BESIDE:
+        z, rising = s.grip[2], s.grip_velocity[2]
+        distance = float(np.hypot(f.along, f.across))
+        blocked = self._blocked(s, f)
+        if z < self.PUSH_Z + self.LIFTED and rising < self.CLIMB_SPEED:  # at push height
+            if -self.BEHIND - 0.02 < f.along < -0.02 and abs(f.across) < self.ALIGNED:
+                return "push"
+            if not blocked:
+                return "direct"
+            return self._side(f, distance) or "rise"
+        if not blocked and distance >= self.KEEP_OUT:
+            return "over"  # the way at push height is clear (behind the block): come down
+        if rising < -self.CLIMB_SPEED:  # coming down in front of the block: going round
+            return self._side(f, distance) or ("left" if f.across > 0 else "right")
+        if distance < self.DECIDE - self.DECIDE_WINDOW:
+            return "over"  # past the decision point at travel height
+        if distance <= self.DECIDE + self.DECIDE_WINDOW and z >= self.TRAVEL_Z - self.LIFTED:
+            return "undecided"
+        return "rise"
+
+    def _side(self, f: _BlockFrame, distance: float) -> str | None:
+        """The side a grip is passing the block on, if its position or motion tells."""
+        if abs(f.across) >= self.SIDE and distance < self.BESIDE:
             return "left" if f.across > 0 else "right"
         if abs(f.tangential_speed) >= self.ROUND_SPEED:
             return "left" if f.tangential_speed > 0 else "right"
-        return "undecided"
+        return None
 
     def _route_probabilities(self, f: _BlockFrame) -> np.ndarray:
         """P(over, left, right) at an undecided state: the nearer side is the likelier way round."""
@@ -290,6 +315,10 @@ class PushExpert(Expert):
         if phase == "direct":
             return to_behind, to_push_height, 1.0
         distance = float(np.hypot(f.along, f.across))
+        if phase == "rise":  # up to travel height, towards the decision point on the line to the grip
+            radial = np.array([f.along, f.across]) / max(distance, 1e-9)
+            decide = s.block[:2] + self.DECIDE * (radial[0] * f.u + radial[1] * f.v)
+            return decide - s.grip[:2], self.TRAVEL_Z - s.grip[2], 1.0
         if phase == "over":
             blocked = distance < self.KEEP_OUT or self._blocked(s, f)
             if not blocked:

@@ -1,0 +1,96 @@
+"""Gymnasium-Robotics Fetch tasks: demonstrator success and mode shares, against drawing each action
+dimension independently from the demonstrator's own marginals.
+
+One JSON line per figure. Needs the `robotics` extra (gymnasium-robotics 1.4, mujoco 3.3). Run from the
+repository root:
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_fetch_experts.py [--episodes 100] [--tasks FetchPush-v4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from collections import Counter
+
+import gymnasium
+import numpy as np
+
+from stochact.experts import make_expert
+from stochact.experts.base import independent_marginals
+from stochact.experts.fetch import PUSH_MODES, read_state
+
+DRAWS = 64
+"""Joint draws per step from which the independent-marginal action is assembled."""
+DISTURBED = 0.02
+"""Block displacement (m) before the first push that counts as knocking the block on the way."""
+
+
+def _first_key(action: np.ndarray) -> str | None:
+    moved = np.flatnonzero(action[:3])
+    return "xyz"[moved[0]] if len(moved) else None
+
+
+def run(task: str, episodes: int, controller: str) -> dict:
+    """Success, mode shares and mean steps to first success of `controller` over `episodes` seeds."""
+    env = gymnasium.make(f"gymnasium_robotics:{task}")
+    expert = make_expert(env, seed=0)
+    rng = np.random.default_rng(12345)
+    wins, modes, steps, disturbed = 0, Counter(), [], 0
+    for episode in range(episodes):
+        env.reset(seed=episode)
+        expert.reset()
+        start = read_state(env.unwrapped).block[:2]
+        mode, pushed, first_success = None, False, None
+        for t in range(env.spec.max_episode_steps):
+            if task == "FetchPush-v4":
+                phase = expert.mode()
+                mode = mode or (phase if phase in PUSH_MODES else None)
+                if phase == "push" and not pushed:
+                    pushed = True
+                    disturbed += np.linalg.norm(read_state(env.unwrapped).block[:2] - start) > DISTURBED
+            if controller == "expert":
+                action = expert.act()
+            else:
+                action = independent_marginals(expert.sample(DRAWS), rng)
+            if task == "FetchPickAndPlace-v4":
+                mode = mode or _first_key(action)
+            _, _, terminated, truncated, info = env.step(action)
+            if info["is_success"] and first_success is None:
+                first_success = t + 1
+            if terminated or truncated:
+                break
+        wins += bool(info["is_success"])
+        modes["direct" if mode is None else mode] += 1
+        if first_success is not None:
+            steps.append(first_success)
+    env.close()
+    figure = {
+        "figure": "success_rate", "task": task, "controller": controller, "episodes": episodes,
+        "success": wins / episodes,
+        "mode_shares": {k: v / episodes for k, v in sorted(modes.items())},
+        "mode_kind": "route round the block" if task == "FetchPush-v4" else "first key pressed",
+        "mean_steps_to_success": round(float(np.mean(steps)), 1) if steps else None,
+    }
+    if task == "FetchPush-v4":
+        figure["block_disturbed_before_push"] = disturbed / episodes
+    return figure
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--tasks", nargs="+", default=["FetchPickAndPlace-v4", "FetchPush-v4"])
+    args = parser.parse_args()
+    for task in args.tasks:
+        for controller in ("expert", "independent_marginals"):
+            print(json.dumps(run(task, args.episodes, controller)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
