@@ -1,6 +1,7 @@
 """Headless teleop sessions from scripted input: what lands in the file, and that it trains."""
 
 import os
+import types
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
@@ -88,15 +89,24 @@ def test_status_line_counts_episodes(tmp_path):
 
 
 def test_arm_mapping_dead_zone_and_gripper_toggle():
-    mapper = mapper_for(gymnasium.spaces.MultiDiscrete([3, 3, 3, 2]))
-    assert isinstance(mapper, ArmMapper)
+    mapper = ArmMapper()  # the picture's right and up are the world's x and y
     assert mapper(Controls(move=(0.3, -0.9, 1.0))).tolist() == [1, 0, 2, 0]
     assert mapper(Controls(move=(-0.6, 0.0, 0.0), toggle_gripper=True)).tolist() == [0, 1, 1, 1]
     assert mapper(Controls()).tolist() == [1, 1, 1, 1]  # the gripper stays closed until toggled again
-    mapper.reset()
+    mapper.reset({"gripper": np.array([0.0])})
     assert mapper(Controls())[3] == 0
     with pytest.raises(InputError, match="no teleop mapping"):
-        mapper_for(gymnasium.spaces.Discrete(4))
+        mapper_for(types.SimpleNamespace(action_space=gymnasium.spaces.Discrete(4)))
+    with pytest.raises(ValueError, match="axes must map"):
+        ArmMapper(np.array([[1, 1], [0, 1]]))
+
+
+def test_arm_mapping_turns_the_picture_into_world_axes():
+    mapper = ArmMapper(np.array([[0, -1], [1, 0]]))  # the arm tasks' top camera: right is +y, up is -x
+    assert mapper(Controls(move=(0.0, 1.0, 0.0))).tolist() == [0, 1, 1, 0]  # up: -x
+    assert mapper(Controls(move=(1.0, 0.0, -1.0))).tolist() == [1, 2, 0, 0]  # right: +y, and down in z
+    assert mapper.describe(np.array([0, 2, 0, 1])) == "move up right lower | gripper closed"
+    assert mapper.describe(np.array([1, 1, 1, 0])) == "move hold | gripper open"
 
 
 def test_keyboard_mapping():
@@ -177,15 +187,16 @@ def test_ctrl_c_keeps_saved_episodes_readable(tmp_path):
 
 
 def test_arm_session_records_grid_moves_and_gripper(tmp_path):
-    right = Controls(move=(1.0, 0.0, 0.0))
-    frames = ([START] + [right] * 3 + [Controls(move=(0.0, 0.2, -1.0), toggle_gripper=True)]
-              + [Controls()] * 2 + [START])
+    down = Controls(move=(0.0, -1.0, 0.0))  # down in the picture: +x in the world
+    frames = ([Controls(toggle_gripper=True), START] + [down] * 3  # a toggle between takes is not kept
+              + [Controls(move=(0.0, 0.2, -1.0), toggle_gripper=True)] + [Controls()] * 2 + [START])
     path, saved, _ = record(tmp_path, frames, task="stochact/Reach-v0")
     demos, info = load_demonstrations(path)
     assert saved == 1 and info.episodes[0].length == 6
-    assert demos.actions.tolist() == [[2, 1, 1, 0]] * 3 + [[1, 1, 0, 1]] + [[1, 1, 1, 1]] * 2
+    # Reach starts with the gripper closed, as its scripted demonstrations do; the toggle opens it.
+    assert demos.actions.tolist() == [[2, 1, 1, 1]] * 3 + [[1, 1, 0, 0]] + [[1, 1, 1, 0]] * 2
     ee = demos.observations["ee_pos"]
-    assert ee[3, 0] > ee[0, 0]  # three steps along +x moved the tool along +x
+    assert ee[3, 0] > ee[0, 0]
     assert demos.observations["image"].shape == (6, 150, 150, 3)
 
 
@@ -216,4 +227,4 @@ def test_gamepad_mapping_triggers_stick_and_buttons():
     assert (controls.left_trigger, controls.right_trigger) == (0.0, 0.75)
     assert controls.move == (0.8, -0.9, 1.0) and controls.toggle_gripper
     assert controls.commands == (Command.START_FINISH, Command.REDO)
-    assert mapper_for(gymnasium.spaces.MultiDiscrete([3, 3, 3, 2]))(controls).tolist() == [2, 0, 2, 1]
+    assert ArmMapper()(controls).tolist() == [2, 0, 2, 1]  # stick right and down, as the keys would

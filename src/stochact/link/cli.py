@@ -47,7 +47,9 @@ def teleop(
         from stochact.data.hdf5 import DemoWriter
         from stochact.teleop.inputs import make_input
         from stochact.teleop.session import TeleopConfig, TeleopSession
+        from stochact.teleop.window import prepare_display
 
+        prepare_display()  # before MuJoCo loads: it picks its GL backend once
         config = TeleopConfig(seed=seed, realtime=car is None, max_episodes=episodes)
         with contextlib.ExitStack() as stack:  # closes the file first, then the car (motors off), then input
             source = make_input(input)  # before any file is touched: a bad device leaves nothing behind
@@ -86,10 +88,11 @@ def car_sim(
     """Run the simulated car behind the UDP protocol (docs/car-protocol.md), in real time."""
     with _one_line_errors():
         from stochact.link.car_server import CarSimConfig, CarSimServer
+        from stochact.teleop.window import CarSimWindow
 
         config = CarSimConfig(task=task, listen=listen, seed=seed, time_scale=time_scale, render=window)
         with CarSimServer(config) as server, contextlib.ExitStack() as stack:
-            show = stack.enter_context(_CarWindow(task)) if window else None
+            show = stack.enter_context(CarSimWindow(task)) if window else None
             typer.echo(f"car-sim: {task} on {format_address(server.address)} (Ctrl-C to stop)")
             sys.stdout.flush()
             try:
@@ -108,41 +111,6 @@ def car_sim(
             finally:
                 counters = " ".join(f"{k}={v}" for k, v in server.counters.items())
                 typer.echo(f"counters: {counters}")
-
-
-class _CarWindow:
-    """A pygame window showing the simulated car; calling it draws a frame (False once closed)."""
-
-    def __init__(self, task: str):
-        self.task = task
-
-    def __enter__(self):
-        import pygame
-
-        self.pygame = pygame
-        pygame.display.init()
-        self.screen = None
-        self.clock = pygame.time.Clock()
-        return self
-
-    def __call__(self, frame) -> bool:
-        pygame = self.pygame
-        if any(event.type == pygame.QUIT for event in pygame.event.get()):
-            return False
-        height, width = frame.shape[:2]
-        scale = min(1200 / width, 640 / height)
-        size = (int(width * scale), int(height * scale))
-        if self.screen is None:
-            self.screen = pygame.display.set_mode(size)
-            pygame.display.set_caption(f"stochact car-sim: {self.task}")
-        picture = pygame.surfarray.make_surface(frame.swapaxes(0, 1).copy())  # (H, W, 3) -> (W, H, 3)
-        self.screen.blit(pygame.transform.smoothscale(picture, size), (0, 0))
-        pygame.display.flip()
-        self.clock.tick(20)
-        return True
-
-    def __exit__(self, *exc_info) -> None:
-        self.pygame.display.quit()
 
 
 def drive_command(

@@ -1,8 +1,9 @@
 """Operator input behind one small interface: a game controller, the keyboard, or a script (tests).
 
 Every source turns one frame of pygame events into `Controls` -- device-independent analog values plus
-episode commands -- and `mapper_for(action_space)` turns `Controls` into the task's action. The
-mappings are documented in docs/teleop.md.
+episode commands -- and `mapper_for(env)` turns `Controls` into the task's action. The arm is steered
+by the picture: a move is read in the window's frame (right, up) and turned into the world axes the top
+camera shows there. The mappings are documented in docs/teleop.md.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import dataclasses
 import enum
 from collections.abc import Iterable, Sequence
 
+import gymnasium
 import numpy as np
 import pygame
 from gymnasium import spaces
@@ -37,7 +39,7 @@ class Controls:
     right_trigger: float = 0.0
     """[0, 1]: the car's right PWM."""
     move: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """[-1, 1] each: the arm's end-effector direction along x, y, z."""
+    """[-1, 1] each: the arm's tool direction as seen in the picture: right, up, and z (off the table)."""
     toggle_gripper: bool = False
     """Pressed this frame (an edge, not a level)."""
     commands: tuple[Command, ...] = ()
@@ -47,6 +49,8 @@ class InputSource(abc.ABC):
     """Where `Controls` come from, one frame at a time."""
 
     name: str
+    help: dict[str, tuple[str, ...]] = {}
+    """Lines the window shows between takes, per task kind ("arm", "car") and for the "episode" keys."""
 
     @abc.abstractmethod
     def read(self, events: Sequence[pygame.event.Event]) -> Controls:
@@ -115,9 +119,14 @@ class KeyboardCar:
 
 
 class KeyboardInput(InputSource):
-    """Arrows move the arm in x/y (or drive the car), W/S move z, Space toggles the gripper."""
+    """Arrows move the arm's tool across the picture (or drive the car), W/S move z, Space toggles the gripper."""
 
     name = "keyboard"
+    help = {
+        "arm": ("Arrows: move the tool in the picture", "W / S: raise / lower it", "Space: close / open the gripper"),
+        "car": ("Up: drive   Left / Right: turn that way", "- / =: throttle   [ / ]: trim"),
+        "episode": ("Enter: start / save   Backspace: discard", "R: redo the same episode   Esc: quit"),
+    }
 
     def __init__(self, car: KeyboardCar | None = None, key_state=pygame.key.get_pressed):
         self.car = car or KeyboardCar()
@@ -165,6 +174,12 @@ class GamepadInput(InputSource):
     """An Xbox 360-style controller: triggers for the car's motors, left stick and bumpers for the arm."""
 
     name = "gamepad"
+    help = {
+        "arm": ("Left stick: move the tool in the picture", "RB / LB or right stick: raise / lower it",
+                "A: close / open the gripper"),
+        "car": ("Left / right trigger: left / right motor",),
+        "episode": ("Start: start / save   B: discard", "Y: redo the same episode   Back: quit"),
+    }
 
     def __init__(self, index: int = 0, layout: GamepadLayout = GamepadLayout(), joystick=None):
         """Opens controller `index`; or uses `joystick`, anything with pygame.joystick.Joystick's
@@ -200,7 +215,7 @@ class GamepadInput(InputSource):
         z = float(js.get_button(lay.bumper_right)) - float(js.get_button(lay.bumper_left))
         if z == 0.0:
             z = -js.get_axis(lay.right_stick_y)
-        move = (js.get_axis(lay.stick_x), -js.get_axis(lay.stick_y), z)  # SDL's y axis points down
+        move = (js.get_axis(lay.stick_x), -js.get_axis(lay.stick_y), z)  # SDL's stick y axis points down
         return Controls(self._trigger(0, lay.left_trigger), self._trigger(1, lay.right_trigger),
                         move, toggle, tuple(commands))
 
@@ -222,37 +237,72 @@ def make_input(name: str) -> InputSource:
 class CarMapper:
     """Triggers -> Box([0, 0], [1, 1]) action (left PWM, right PWM)."""
 
-    def reset(self) -> None:
+    kind = "car"
+
+    def reset(self, observation) -> None:
         pass
 
     def __call__(self, controls: Controls) -> np.ndarray:
         return np.clip([controls.left_trigger, controls.right_trigger], 0.0, 1.0).astype(np.float32)
 
+    def describe(self, action: np.ndarray) -> str:
+        return f"PWM left {action[0]:.2f} right {action[1]:.2f}"
+
+
+def picture_axes(env: gymnasium.Env, camera: str = "top") -> np.ndarray:
+    """(2, 2) integer matrix whose columns are the world (x, y) grid directions that point right and up
+    in a reset arm task's picture, read from its camera (the top camera looks straight down)."""
+    axes = env.unwrapped.data.camera(camera).xmat.reshape(3, 3)[:2, :2]  # columns: the image's right, up
+    return np.rint(axes).astype(np.int64)
+
 
 class ArmMapper:
-    """Move + gripper toggle -> MultiDiscrete([3, 3, 3, 2]): index 0/1/2 = -1/0/+1; gripper 0 open, 1 closed."""
+    """Move + gripper toggle -> MultiDiscrete([3, 3, 3, 2]): index 0/1/2 = -1/0/+1; gripper 0 open, 1 closed.
 
-    def __init__(self, dead_zone: float = 0.5):
+    The move is read in the picture (right, up, z) and turned into world x, y through `axes`
+    (`picture_axes`), so the tool goes where the operator pushes on the screen.
+    """
+
+    kind = "arm"
+
+    def __init__(self, axes: np.ndarray = np.eye(2, dtype=np.int64), dead_zone: float = 0.5):
+        axes = np.asarray(axes)
+        magnitude = np.abs(axes)
+        if axes.shape != (2, 2) or not np.array_equal(magnitude @ magnitude.T, np.eye(2)):
+            raise ValueError(f"axes must map the picture's right and up each onto +-x or +-y, got {axes.tolist()}")
         if not 0.0 <= dead_zone < 1.0:
             raise ValueError(f"dead_zone must be in [0, 1), got {dead_zone}")
+        self.axes = axes.astype(np.int64)
         self.dead_zone = dead_zone
         self.gripper = 0
 
-    def reset(self) -> None:
-        self.gripper = 0  # every episode starts with the gripper open
+    def reset(self, observation) -> None:
+        """A take starts with the gripper as the task left it (Reach and PushPen closed, PickPlace open),
+        as the scripted demonstrations do."""
+        self.gripper = int(observation["gripper"][0] > 0.5)
 
     def __call__(self, controls: Controls) -> np.ndarray:
         if controls.toggle_gripper:
             self.gripper = 1 - self.gripper
         move = np.asarray(controls.move, dtype=np.float64)
         steps = np.where(move > self.dead_zone, 1, np.where(move < -self.dead_zone, -1, 0))
-        return np.array([*(steps + 1), self.gripper], dtype=np.int64)
+        world = np.array([*(self.axes @ steps[:2]), steps[2]])
+        return np.array([*(world + 1), self.gripper], dtype=np.int64)
+
+    def describe(self, action: np.ndarray) -> str:
+        """The action in the picture's words, e.g. `move up left, raise | gripper closed`."""
+        right, up = self.axes.T @ (np.asarray(action[:2]) - 1)
+        words = [{1: "up", -1: "down"}.get(int(up)), {1: "right", -1: "left"}.get(int(right)),
+                 {1: "raise", -1: "lower"}.get(int(action[2]) - 1)]
+        move = " ".join(w for w in words if w) or "hold"
+        return f"move {move} | gripper {'closed' if action[3] else 'open'}"
 
 
-def mapper_for(action_space: spaces.Space) -> CarMapper | ArmMapper:
-    """The controls-to-action mapping for a task's action space."""
+def mapper_for(env: gymnasium.Env) -> CarMapper | ArmMapper:
+    """The controls-to-action mapping for a reset task, from its action space (and, for the arm, its camera)."""
+    action_space = env.action_space
     if isinstance(action_space, spaces.Box) and action_space.shape == (2,):
         return CarMapper()
     if isinstance(action_space, spaces.MultiDiscrete) and list(action_space.nvec) == [3, 3, 3, 2]:
-        return ArmMapper()
+        return ArmMapper(picture_axes(env))
     raise InputError(f"no teleop mapping for action space {action_space}; expected the car's or the arm's")

@@ -1,7 +1,8 @@
 """A teleoperation session: a pygame window that steps a task at its control rate and records episodes.
 
 `Recorder` is the episode state machine (idle -> recording -> ended -> idle) and owns the dataset
-writer; `TeleopSession` adds the window, the input source and the pacing. Each episode is written and
+writer; `TeleopSession` adds the window, the input source and the pacing. Between takes the window
+shows the input's controls over the picture. Each episode is written and
 flushed the moment it is saved, so closing the window or Ctrl-C keeps every saved episode.
 """
 
@@ -17,6 +18,7 @@ import pygame
 
 from stochact.data.hdf5 import DemoWriter
 from stochact.teleop.inputs import Command, InputSource, mapper_for
+from stochact.teleop.window import prepare_display
 
 
 class State(enum.Enum):
@@ -127,18 +129,20 @@ class TeleopConfig:
 class TeleopSession:
     """Window + input + recorder. `run()` returns the number of episodes saved."""
 
-    STATUS_HEIGHT = 28
+    LINE_HEIGHT = 22
+    STATUS_LINES = 2
 
     def __init__(self, env: gymnasium.Env, source: InputSource, writer: DemoWriter,
                  config: TeleopConfig = TeleopConfig()):
         self.env, self.source, self.config = env, source, config
-        self.mapper = mapper_for(env.action_space)
         self.recorder = Recorder(env, writer, seed=config.seed)
+        self.mapper = mapper_for(env)
         self.fps = 1.0 / float(env.unwrapped.dt)
         self.frames = 0
         self.action: np.ndarray | None = None  # the latest mapped action, shown on the status line
 
     def run(self) -> int:
+        prepare_display()  # MuJoCo already renders here: this sets up SDL beside it
         pygame.display.init()
         pygame.font.init()
         try:
@@ -146,7 +150,8 @@ class TeleopSession:
             max_width, max_height = self.config.max_picture
             scale = min(max_width / width, max_height / height)
             self._picture_size = (int(width * scale), int(height * scale))
-            size = (max(640, self._picture_size[0]), self._picture_size[1] + self.STATUS_HEIGHT)
+            size = (max(640, self._picture_size[0]),
+                    self._picture_size[1] + self.STATUS_LINES * self.LINE_HEIGHT + 8)
             screen = pygame.display.set_mode(size)
             pygame.display.set_caption(f"stochact teleop: {self.env.spec.id if self.env.spec else 'task'}")
             font = pygame.font.Font(None, 22)
@@ -168,9 +173,11 @@ class TeleopSession:
             if command is Command.QUIT:
                 return False
             self.recorder.handle(command)
-        if was_idle and self.recorder.state is State.RECORDING:
-            self.mapper.reset()  # the take's first step is the next frame, from a fresh gripper state
-        else:
+        recording = self.recorder.state is State.RECORDING
+        started = was_idle and recording
+        if started or not recording:
+            self.mapper.reset(self.recorder.obs)  # a take starts from the task's own gripper state
+        if not started:  # the take's first step is the next frame
             self.action = self.mapper(controls)
             self.recorder.step(self.action)
         self._draw(screen, font)
@@ -189,9 +196,28 @@ class TeleopSession:
         picture = pygame.surfarray.make_surface(np.ascontiguousarray(frame.swapaxes(0, 1)))  # wants (W, H, 3)
         screen.fill((20, 20, 20))
         screen.blit(pygame.transform.smoothscale(picture, self._picture_size), (0, 0))
-        colour = (240, 80, 80) if self.recorder.state is State.RECORDING else (220, 220, 220)
-        status = self.recorder.status()
+        recording = self.recorder.state is State.RECORDING
+        if not recording:
+            self._draw_help(screen, font)
+        lines = [self.recorder.status()]
         if self.action is not None:
-            status += " | action " + " ".join(f"{a:.2f}" if isinstance(a, float) else str(a) for a in self.action.tolist())
-        screen.blit(font.render(status, True, colour), (6, self._picture_size[1] + 6))
+            lines.append(self.mapper.describe(self.action))
+        colour = (240, 80, 80) if recording else (220, 220, 220)
+        for row, line in enumerate(lines):
+            screen.blit(font.render(line, True, colour), (6, self._picture_size[1] + 4 + row * self.LINE_HEIGHT))
         pygame.display.flip()
+
+    def _draw_help(self, screen: pygame.Surface, font: pygame.font.Font) -> None:
+        """The input's controls for this task, on a dark panel over the picture's bottom-left corner (free
+        in every task's start picture)."""
+        keys = self.source.help
+        lines = [*keys.get(self.mapper.kind, ()), *keys.get("episode", ())]
+        if not lines:
+            return
+        rendered = [font.render(line, True, (255, 255, 255)) for line in lines]
+        panel = pygame.Surface((max(r.get_width() for r in rendered) + 16, len(lines) * self.LINE_HEIGHT + 12),
+                               pygame.SRCALPHA)
+        panel.fill((0, 0, 0, 170))
+        for row, text in enumerate(rendered):
+            panel.blit(text, (8, 6 + row * self.LINE_HEIGHT))
+        screen.blit(panel, (8, self._picture_size[1] - panel.get_height() - 8))
