@@ -228,3 +228,5 @@ def test_gamepad_mapping_triggers_stick_and_buttons():
     assert controls.move == (0.8, -0.9, 1.0) and controls.toggle_gripper
     assert controls.commands == (Command.START_FINISH, Command.REDO)
     assert ArmMapper()(controls).tolist() == [2, 0, 2, 1]  # stick right and down, as the keys would
+    top_camera = ArmMapper(np.array([[0, -1], [1, 0]]))  # the arm tasks' picture: down is +x, right is +y
+    assert top_camera(controls).tolist() == [2, 2, 2, 1]
