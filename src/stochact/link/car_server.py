@@ -19,6 +19,7 @@ import gymnasium
 import numpy as np
 
 from stochact.link import BackgroundService, LinkError, parse_address
+from stochact.link.auth import CarKey
 from stochact.link.firmware import main as firmware
 from stochact.link.protocol import PWM_MAX
 
@@ -79,11 +80,14 @@ class EpisodeRecord:
 
 
 class CarSimServer(BackgroundService):
+    """One simulated car on a UDP port. `serve()` blocks; `start()`/`close()` run it on a thread.
+
+    `key` is the car's pairing key; None runs the unauthenticated version 1, for a bench test.
+    """
+
     thread_name = "car-sim"
 
-    """One simulated car on a UDP port. `serve()` blocks; `start()`/`close()` run it on a thread."""
-
-    def __init__(self, config: CarSimConfig = CarSimConfig()):
+    def __init__(self, config: CarSimConfig, key: CarKey | None):
         super().__init__()
         self.config = config
         host, port = parse_address(config.listen)
@@ -108,8 +112,8 @@ class CarSimServer(BackgroundService):
         self._next_seed = config.seed
         self._reset_episode()
         self.link = firmware.CarLink(
-            self.sock, self.left, self.right, lambda: self._bits, self._sim_ms,
-            watchdog_ms=config.watchdog_s * 1000,
+            self.sock, None if key is None else key.secret, self.left, self.right, lambda: self._bits,
+            self._sim_ms, watchdog_ms=config.watchdog_s * 1000,
         )
 
     def _sim_ms(self) -> float:

@@ -1,4 +1,4 @@
-"""`stochact teleop`, `stochact car-sim` and `stochact drive`, registered on the main CLI by `register(app)`.
+"""`stochact teleop`, `car-sim`, `drive` and `car-pair`, registered on the main CLI by `register(app)`.
 
 User errors (unknown task or input, busy port, unreachable car, bad checkpoint) end in one line on
 stderr and exit status 1, never a traceback.
@@ -16,6 +16,7 @@ import gymnasium
 import typer
 
 from stochact.link import LinkError, format_address
+from stochact.link.auth import BOARD_KEY_FILE, DEFAULT_KEY_PATH, CarKey, generate_key, key_path, load_key, write_key
 from stochact.teleop import InputError
 
 # What a user can cause and fix; anything else is a bug and keeps its traceback.
@@ -33,6 +34,22 @@ def _one_line_errors():
         typer.echo("stopped", err=True)
 
 
+KEY_OPTION = typer.Option(
+    None, "--key", help=f"The car's pairing key file from `stochact car-pair` [default: {DEFAULT_KEY_PATH}].")
+INSECURE_OPTION = typer.Option(
+    False, "--insecure", help="Bench tests only: the old unauthenticated protocol, which anyone nearby can drive.")
+
+
+def _car_key(key: Optional[Path], insecure: bool) -> CarKey | None:
+    """The pairing key to speak with, or None (loudly) for the unauthenticated protocol."""
+    if insecure:
+        if key is not None:
+            raise ValueError("--insecure and --key exclude each other")
+        typer.echo("warning: --insecure: no authentication, anyone on this network can drive the car", err=True)
+        return None
+    return load_key(key_path(key))
+
+
 def teleop(
     task: str = typer.Argument(..., help="Task id, e.g. stochact/DriveStraight-v0 or stochact/Reach-v0."),
     out: Path = typer.Option(..., "--out", help="HDF5 file to write (same layout as `stochact collect`)."),
@@ -40,6 +57,8 @@ def teleop(
     car: Optional[str] = typer.Option(None, "--car", help="HOST:PORT: drive this car over the UDP link (car tasks)."),
     seed: int = typer.Option(0, help="Reset seed of the first episode; episode k uses seed + k."),
     episodes: Optional[int] = typer.Option(None, help="Stop after this many saved episodes."),
+    key: Optional[Path] = KEY_OPTION,
+    insecure: bool = INSECURE_OPTION,
 ) -> None:
     """Record your own demonstrations: a window shows the task, you drive it at 5 Hz."""
     with _one_line_errors():
@@ -55,7 +74,7 @@ def teleop(
             if car is not None:
                 from stochact.link.remote_env import RemoteCarEnv
 
-                env = RemoteCarEnv(car, task=task, render_mode="rgb_array")
+                env = RemoteCarEnv(car, _car_key(key, insecure), task=task, render_mode="rgb_array")
                 stack.callback(env.close)
                 env.client.connect()  # fail now, naming the address, not when the first episode starts
             else:
@@ -82,13 +101,15 @@ def car_sim(
     time_scale: float = typer.Option(1.0, help="Simulated seconds per wall-clock second (1 = real time)."),
     duration: Optional[float] = typer.Option(None, help="Stop after this many wall-clock seconds."),
     window: bool = typer.Option(False, help="Show the car from above, for the person teleoperating it."),
+    key: Optional[Path] = KEY_OPTION,
+    insecure: bool = INSECURE_OPTION,
 ) -> None:
     """Run the simulated car behind the UDP protocol (docs/car-protocol.md), in real time."""
     with _one_line_errors():
         from stochact.link.car_server import CarSimConfig, CarSimServer
 
         config = CarSimConfig(task=task, listen=listen, seed=seed, time_scale=time_scale, render=window)
-        with CarSimServer(config) as server, contextlib.ExitStack() as stack:
+        with CarSimServer(config, _car_key(key, insecure)) as server, contextlib.ExitStack() as stack:
             show = stack.enter_context(_CarWindow(task)) if window else None
             typer.echo(f"car-sim: {task} on {format_address(server.address)} (Ctrl-C to stop)")
             sys.stdout.flush()
@@ -151,6 +172,8 @@ def drive_command(
     steps: Optional[int] = typer.Option(None, help="Control steps to run (default: until Ctrl-C)."),
     task: str = typer.Option("stochact/DriveStraight-v0", help="Car task whose spaces and rate the car uses."),
     time_scale: float = typer.Option(1.0, help="Match a car-sim run faster than real time."),
+    key: Optional[Path] = KEY_OPTION,
+    insecure: bool = INSECURE_OPTION,
 ) -> None:
     """Drive a car with a trained policy at 5 Hz over the UDP link."""
     with _one_line_errors():
@@ -159,7 +182,7 @@ def drive_command(
         from stochact.link.remote_env import RemoteCarEnv
 
         policy = stochact.load_policy(checkpoint)
-        env = RemoteCarEnv(car, task=task, time_scale=time_scale)
+        env = RemoteCarEnv(car, _car_key(key, insecure), task=task, time_scale=time_scale)
         def progress(step: int, obs, action) -> None:
             if step % 25 == 0:  # every 5 s at 5 Hz
                 bits = "".join(str(int(b)) for b in obs)
@@ -173,9 +196,21 @@ def drive_command(
         typer.echo(f"drove {report.steps} steps; watchdog stops {report.watchdog_stops}; link {link}")
 
 
+def car_pair(
+    key: Optional[Path] = typer.Option(None, "--key", help=f"Where to write the key [default: {DEFAULT_KEY_PATH}]."),
+    force: bool = typer.Option(False, help="Replace an existing key (unpairs every car that has it)."),
+) -> None:
+    """Make a new pairing key for a car; copy it to the car by cable, never over the air."""
+    with _one_line_errors():
+        path = write_key(key_path(key), generate_key(), overwrite=force)
+        typer.echo(f"car key written to {path} (readable by you only); install it on the car with")
+        typer.echo(f"  mpremote cp {path} :{BOARD_KEY_FILE}")
+
+
 def register(app: typer.Typer) -> None:
-    """Add `teleop`, `car-sim` and `drive` to the main `stochact` app."""
+    """Add `teleop`, `car-sim`, `drive` and `car-pair` to the main `stochact` app."""
     app.command("teleop")(teleop)
     app.command("car-sim")(car_sim)
     app.command("drive")(drive_command)
+    app.command("car-pair")(car_pair)
 

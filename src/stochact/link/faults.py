@@ -1,11 +1,15 @@
-"""A UDP proxy that damages traffic between a driver and a car: loss, reordering, duplicates, garbage.
+"""A UDP proxy that damages traffic between a driver and a car: loss, reordering, duplicates, garbage,
+and the attacks of someone on the same network: forged, replayed and bit-flipped datagrams.
 
     driver  <->  FaultProxy(listen)  <->  car(upstream)
 
 The driver talks to the proxy's address as if it were the car; the proxy relays each datagram and, per
 direction, drops it, sends it twice, holds it back until the next one has gone (reordering; a held
 datagram that sees no successor is released after `hold_s`), or slips in a junk datagram (random bytes,
-a good header with a bad checksum, or an oversized one). Seeded, so a failing test repeats.
+a good header with a bad checksum or tag, or an oversized one). As an attacker it slips in a forgery
+(the datagram's header and session with the rest random: a tag nobody without the key could compute),
+a copy with one bit flipped, or a replay of any datagram it has seen, this session or an earlier one;
+what it has seen is `captured`. Seeded, so a failing test repeats.
 """
 
 from __future__ import annotations
@@ -19,7 +23,18 @@ import time
 import numpy as np
 
 from stochact.link import BackgroundService, LinkError, parse_address
-from stochact.link.protocol import COMMAND_SIZE, KIND_COMMAND, KIND_SENSORS, MAGIC, SENSORS_SIZE
+from stochact.link.protocol import (
+    COMMAND_V2_SIZE,
+    KIND_COMMAND_V2,
+    KIND_SENSORS_V2,
+    MAGIC,
+    SENSORS_V2_SIZE,
+    SESSION_FIELD,
+)
+
+CAPTURE_SIZE = 1024
+"""Datagrams the proxy keeps per direction, to replay and for tests to inspect."""
+DIRECTIONS = ("to_car", "to_driver")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,11 +46,17 @@ class FaultConfig:
     reorder: float = 0.2
     garbage: float = 0.1
     """Chance that a junk datagram is sent just before a relayed one."""
+    forge: float = 0.0
+    """Chance that a forgery of a relayed datagram (its header and session, the rest random) goes first."""
+    bitflip: float = 0.0
+    """Chance that a copy of a relayed datagram with one random bit flipped goes first."""
+    replay: float = 0.0
+    """Chance that a datagram captured earlier, from any session, is sent again before a relayed one."""
     hold_s: float = 0.05
     """Longest a reordered datagram waits for a successor (wall-clock seconds)."""
 
     def __post_init__(self) -> None:
-        for name in ("loss", "duplicate", "reorder", "garbage"):
+        for name in ("loss", "duplicate", "reorder", "garbage", "forge", "bitflip", "replay"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"FaultConfig.{name} must be a probability in [0, 1], got {value}")
@@ -49,13 +70,22 @@ class _Direction:
     def __init__(self, name: str, kind: int, config: FaultConfig, rng: np.random.Generator, counters):
         self.name, self.kind, self.config, self.rng, self.counters = name, kind, config, rng, counters
         self.held: tuple[bytes, float] | None = None
+        self.captured: collections.deque[bytes] = collections.deque(maxlen=CAPTURE_SIZE)
 
     def relay(self, data: bytes, send) -> None:
         c, rng = self.config, self.rng
         self.counters[f"{self.name}/in"] += 1
-        if rng.random() < c.garbage:
-            send(self._junk())
-            self.counters[f"{self.name}/garbage"] += 1
+        injections = (
+            (c.garbage, "garbage", self._junk),
+            (c.forge, "forged", lambda: self._forge(data)),
+            (c.bitflip, "bitflipped", lambda: self._flip(data)),
+            (c.replay, "replayed", self._replay),
+        )
+        for chance, counter, make in injections:
+            if rng.random() < chance and (injected := make()) is not None:
+                send(injected)
+                self.counters[f"{self.name}/{counter}"] += 1
+        self.captured.append(data)
         if rng.random() < c.loss:
             self.counters[f"{self.name}/lost"] += 1
             return
@@ -79,25 +109,40 @@ class _Direction:
         choice = rng.integers(3)
         if choice == 0:  # random bytes, random length
             return rng.bytes(int(rng.integers(1, 40)))
-        if choice == 1:  # right header and size, bad checksum: exercises the CRC, not the length check
-            size = COMMAND_SIZE if self.kind == KIND_COMMAND else SENSORS_SIZE
-            body = bytes([MAGIC, self.kind]) + rng.bytes(size - 3)
-            return body + bytes([int(rng.integers(256))])
+        if choice == 1:  # right header and size, random content: exercises the tag, not the length check
+            size = COMMAND_V2_SIZE if self.kind == KIND_COMMAND_V2 else SENSORS_V2_SIZE
+            return self._forge(self.captured[-1] if self.captured else bytes([MAGIC, self.kind]) + bytes(size - 2))
         return bytes([MAGIC, self.kind]) + rng.bytes(int(rng.integers(100, 1400)))  # oversized
+
+    def _forge(self, data: bytes) -> bytes:
+        """`data`'s header and session with the rest random: only the tag can tell it from the real one."""
+        kept = max(0, min(len(data) - 1, SESSION_FIELD.stop))  # at least the last byte (tag or CRC) is new
+        return data[:kept] + self.rng.bytes(len(data) - kept)
+
+    def _flip(self, data: bytes) -> bytes | None:
+        if not data:
+            return None
+        bit = int(self.rng.integers(len(data) * 8))
+        flipped = bytearray(data)
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        return bytes(flipped)
+
+    def _replay(self) -> bytes | None:
+        return self.captured[int(self.rng.integers(len(self.captured)))] if self.captured else None
 
 
 class FaultProxy(BackgroundService):
-    thread_name = "fault-proxy"
-
     """Relays one driver's datagrams to `upstream` and the car's replies back, damaging both ways."""
+
+    thread_name = "fault-proxy"
 
     def __init__(self, upstream: str, listen: str = "127.0.0.1:0", config: FaultConfig = FaultConfig(),
                  seed: int = 0):
         super().__init__()
         rng = np.random.default_rng(seed)
         self.counters: collections.Counter[str] = collections.Counter()
-        self._to_car = _Direction("to_car", KIND_COMMAND, config, rng, self.counters)
-        self._to_driver = _Direction("to_driver", KIND_SENSORS, config, rng, self.counters)
+        self._to_car = _Direction("to_car", KIND_COMMAND_V2, config, rng, self.counters)
+        self._to_driver = _Direction("to_driver", KIND_SENSORS_V2, config, rng, self.counters)
         self.upstream = parse_address(upstream)
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -109,6 +154,12 @@ class FaultProxy(BackgroundService):
         self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.back.connect(self.upstream)
         self._driver: tuple[str, int] | None = None
+
+    def captured(self, direction: str) -> list[bytes]:
+        """The latest CAPTURE_SIZE datagrams relayed `direction` ("to_car" or "to_driver"), oldest first."""
+        if direction not in DIRECTIONS:
+            raise ValueError(f"direction must be one of {DIRECTIONS}, got {direction!r}")
+        return list((self._to_car if direction == "to_car" else self._to_driver).captured)
 
     def _send_car(self, data: bytes) -> None:
         try:

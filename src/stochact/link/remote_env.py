@@ -16,18 +16,23 @@ import gymnasium
 import numpy as np
 
 from stochact.link import LinkError
+from stochact.link.auth import CarKey
 from stochact.link.car_server import CAR_TASKS
 from stochact.link.client import CarClient
 from stochact.link.protocol import Sensors
 
 
 class RemoteCarEnv(gymnasium.Env):
-    """The car at `car` ("HOST:PORT"), with the spaces and control rate of the car task `task`."""
+    """The car at `car` ("HOST:PORT"), with the spaces and control rate of the car task `task`.
+
+    `key` is the car's pairing key; None speaks the unauthenticated version 1, for a bench test.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
-    def __init__(self, car: str, task: str = "stochact/DriveStraight-v0", render_mode: str | None = None,
-                 connect_timeout: float = 2.0, reply_timeout: float = 0.03, time_scale: float = 1.0):
+    def __init__(self, car: str, key: CarKey | None, task: str = "stochact/DriveStraight-v0",
+                 render_mode: str | None = None, connect_timeout: float = 2.0, reply_timeout: float = 0.03,
+                 time_scale: float = 1.0):
         """`time_scale` > 1 runs the control loop faster than real time, for a car-sim started with the
         same `--time-scale`; a real car needs 1."""
         if not time_scale > 0:
@@ -44,7 +49,7 @@ class RemoteCarEnv(gymnasium.Env):
         template.close()
         self.task, self.render_mode = task, render_mode
         self.connect_timeout, self.reply_timeout = connect_timeout, reply_timeout
-        self.client = CarClient(car)
+        self.client = CarClient(car, key)
         self._duties = (0.0, 0.0)
         self._next_tick = 0.0
         self._reading: Sensors | None = None

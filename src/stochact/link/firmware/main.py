@@ -2,33 +2,61 @@
 
 It takes motor commands over UDP (docs/car-protocol.md), drives the two motor PWM pins, and answers
 each well-formed command with the photosensor bits. Safety lives here, on the car, because the
-network cannot be trusted: motors stop when no valid command has arrived for WATCHDOG_MS;
-duplicated, late and reordered datagrams are dropped by sequence number; malformed, oversized and
-corrupted ones are dropped and counted, and nothing a datagram holds can raise out of the loop.
+network cannot be trusted: only commands sealed with the pairing key (`car.key` on the board) in the
+current session move the motors; motors stop when no valid command has arrived for WATCHDOG_MS;
+duplicated, late and reordered datagrams are dropped by sequence number; forged, replayed,
+malformed, oversized and corrupted ones are dropped and counted, and nothing a datagram holds can
+raise out of the loop.
 
 All hardware comes in through `CarLink`'s arguments (a UDP socket, two objects with
 `machine.PWM`'s `duty(value)`, a function returning the sensor bits, a millisecond clock), so
 CPython runs this same file against the simulated car (`stochact.link.car_server`).
-Written for MicroPython: no f-strings, dataclasses or typing; `struct` and `time` only.
+Written for MicroPython: no f-strings, dataclasses or typing; `struct`, `hashlib`, `binascii`, `os`
+and `time` only. MicroPython has no `hmac` module, so HMAC-SHA256 is built here from `hashlib`.
 """
 
 try:
     import ustruct as struct
 except ImportError:
     import struct
+try:
+    import uhashlib as hashlib
+except ImportError:
+    import hashlib
+try:
+    import ubinascii as binascii
+except ImportError:
+    import binascii
+try:
+    import uos as os
+except ImportError:
+    import os
 
 MAGIC = 0x5A
-KIND_COMMAND = 0x01
+KIND_COMMAND = 0x01  # version 1 (unauthenticated)
 KIND_SENSORS = 0x02
+KIND_HELLO = 0x21  # version 2
+KIND_WELCOME = 0x22
+KIND_COMMAND_V2 = 0x23
+KIND_SENSORS_V2 = 0x24
 PWM_MAX = 1023
 COMMAND_SIZE = 9
+KEY_SIZE = 32
+NONCE_SIZE = 8
+TAG_SIZE = 16
+HELLO_SIZE = 2 + NONCE_SIZE + TAG_SIZE
+COMMAND_V2_SIZE = 2 + NONCE_SIZE + 8 + TAG_SIZE
 MAX_DATAGRAM = 64
 FLAG_WATCHDOG = 0x01
 WATCHDOG_MS = 500
 SEQ_MODULUS = 65536
+KEY_FILE = "car.key"
 
-COUNTERS = ("received", "accepted", "oversized", "malformed", "checksum", "duplicate", "stale",
-            "replies", "watchdog_stops")
+COUNTERS = ("received", "accepted", "sessions", "oversized", "malformed", "checksum", "unauthenticated",
+            "replay", "bad_mac", "busy", "duplicate", "stale", "replies", "watchdog_stops")
+ANSWERED = ("accepted", "duplicate", "stale")
+REFUSED_V1 = ("refused an unauthenticated (version 1) datagram: this car takes only commands sealed with "
+              "its pairing key; pair the driver with `stochact car-pair` (docs/car-protocol.md)")
 
 
 def crc8(data):
@@ -44,30 +72,82 @@ def crc8(data):
     return crc
 
 
+class Hmac:
+    """HMAC-SHA256 (RFC 2104) with one key; the padded keys are made once, not per datagram."""
+
+    def __init__(self, key):
+        if len(key) > 64:
+            key = hashlib.sha256(key).digest()
+        key = key + bytes(64 - len(key))
+        self.inner = bytes([b ^ 0x36 for b in key])
+        self.outer = bytes([b ^ 0x5C for b in key])
+
+    def digest(self, message):
+        inner = hashlib.sha256(self.inner + message).digest()
+        return hashlib.sha256(self.outer + inner).digest()
+
+    def tag(self, message):
+        return self.digest(message)[:TAG_SIZE]
+
+
+def same_bytes(a, b):
+    """Constant-time comparison, so a wrong tag's refusal time says nothing about the right one."""
+    if len(a) != len(b):
+        return False
+    diff = 0
+    for x, y in zip(a, b):
+        diff |= x ^ y
+    return diff == 0
+
+
+def load_key(path=KEY_FILE):
+    """The pairing key from its file (a line of hex), or None if there is none; ValueError if damaged."""
+    try:
+        with open(path) as file:
+            text = file.read().strip()
+    except OSError:
+        return None
+    key = binascii.unhexlify(text)
+    if len(key) != KEY_SIZE:
+        raise ValueError("car.key must hold 32 bytes as 64 hex digits")
+    return key
+
+
 def _subtract(a, b):
     return a - b
 
 
 class CarLink:
-    """The car's side of the link: one datagram at a time, watchdog checked on every poll."""
+    """The car's side of the link: one datagram at a time, watchdog checked on every poll.
 
-    def __init__(self, sock, left_pwm, right_pwm, read_sensors, ticks_ms, ticks_diff=None,
-                 watchdog_ms=WATCHDOG_MS):
+    `key` is the pairing key (bytes); None speaks the unauthenticated version 1, for a bench test.
+    With a key, a session starts when a sealed Hello arrives while the motors are stopped: the car
+    draws a fresh nonce, which every command must then name and be sealed over, so nothing captured
+    before (a reboot of the car draws a new nonce; a rebooted driver says Hello again) moves it.
+    """
+
+    def __init__(self, sock, key, left_pwm, right_pwm, read_sensors, ticks_ms, ticks_diff=None,
+                 watchdog_ms=WATCHDOG_MS, random_bytes=None):
         self.sock = sock
+        self.mac = None if key is None else Hmac(key)
         self.left_pwm = left_pwm
         self.right_pwm = right_pwm
         self.read_sensors = read_sensors
         self.ticks_ms = ticks_ms
         self.ticks_diff = ticks_diff or _subtract  # MicroPython: time.ticks_diff (wrapping ms clock)
         self.watchdog_ms = watchdog_ms
+        self.random_bytes = random_bytes or os.urandom
         self.counters = {}
         for name in COUNTERS:
             self.counters[name] = 0
-        self.last_seq = None  # None: accept any sequence number (boot, or after the watchdog fired)
+        self.car_nonce = None  # the session: None until a Hello (and always, without a key)
+        self.driver_nonce = None
+        self.last_seq = None  # None: accept any sequence number (a new session; v1 also after the watchdog)
         self.last_valid_ms = None
         self.reply_seq = 0
         self.stopped = True
         self.tripped = False  # the watchdog fired since the last reply (reported once, in FLAG_WATCHDOG)
+        self.told_v1 = False  # said once why version 1 is refused
         self.set_motors(0, 0)
 
     def set_motors(self, left, right):
@@ -77,15 +157,17 @@ class CarLink:
     def handle(self, data, addr):
         """Use or drop one datagram. Returns the name of the counter it landed in."""
         self.counters["received"] += 1
-        verdict = self._classify(data)
+        if self.mac is None:
+            verdict = self._classify_v1(data)
+        else:
+            verdict = self._classify(data, addr)
         self.counters[verdict] += 1
-        if verdict in ("accepted", "duplicate", "stale"):
-            # Well-formed: answer it, so a driver restarting with a low sequence number still hears
-            # the car while the watchdog clears the old sequence window.
+        if verdict in ANSWERED:
+            # Well-formed: answer it, so a driver can poll the sensors by repeating its last command.
             self._reply(addr)
         return verdict
 
-    def _classify(self, data):
+    def _classify_v1(self, data):
         if len(data) > COMMAND_SIZE:
             return "oversized"
         if len(data) != COMMAND_SIZE or data[0] != MAGIC or data[1] != KIND_COMMAND:
@@ -101,6 +183,60 @@ class CarLink:
                 return "duplicate"
             if ahead >= SEQ_MODULUS // 2:
                 return "stale"
+        return self._apply(seq, left, right)
+
+    def _classify(self, data, addr):
+        if len(data) > COMMAND_V2_SIZE:
+            return "oversized"
+        if len(data) < 2 or data[0] != MAGIC:
+            return "malformed"
+        kind = data[1]
+        if kind == KIND_COMMAND:
+            if not self.told_v1:
+                print(REFUSED_V1)
+                self.told_v1 = True
+            return "unauthenticated"
+        if kind == KIND_HELLO:
+            return self._hello(data, addr)
+        if kind != KIND_COMMAND_V2 or len(data) != COMMAND_V2_SIZE:
+            return "malformed"
+        # The session is checked before the tag, so junk aimed at the car costs it no hashing.
+        if self.car_nonce is None or data[2:2 + NONCE_SIZE] != self.car_nonce:
+            return "replay"
+        body = data[:-TAG_SIZE]
+        if not same_bytes(self.mac.tag(self.driver_nonce + body), data[-TAG_SIZE:]):
+            return "bad_mac"
+        seq, left, right = struct.unpack("<IHH", body[2 + NONCE_SIZE:])
+        if left > PWM_MAX or right > PWM_MAX:
+            return "malformed"
+        if self.last_seq is not None:  # plain order: a session's numbers never wrap
+            if seq == self.last_seq:
+                return "duplicate"
+            if seq < self.last_seq:
+                return "stale"
+        return self._apply(seq, left, right)
+
+    def _hello(self, data, addr):
+        if len(data) != HELLO_SIZE:
+            return "malformed"
+        if not same_bytes(self.mac.tag(data[:-TAG_SIZE]), data[-TAG_SIZE:]):
+            return "bad_mac"
+        driver_nonce = data[2:2 + NONCE_SIZE]
+        if driver_nonce == self.driver_nonce:
+            verdict = "duplicate"  # our Welcome was lost: say it again, same session
+        elif not self.stopped:
+            return "busy"  # a driver is in control; a replayed or second Hello must not cut it off
+        else:
+            self.car_nonce = self.random_bytes(NONCE_SIZE)
+            self.driver_nonce = driver_nonce
+            self.last_seq = None
+            self.reply_seq = 0
+            verdict = "sessions"
+        body = struct.pack("<BB", MAGIC, KIND_WELCOME) + self.car_nonce + self.driver_nonce
+        self._send(body + self.mac.tag(body), addr)
+        return verdict
+
+    def _apply(self, seq, left, right):
         self.last_seq = seq
         self.last_valid_ms = self.ticks_ms()
         self.stopped = False
@@ -111,14 +247,25 @@ class CarLink:
         flags = FLAG_WATCHDOG if self.tripped else 0
         self.tripped = False
         ack = self.last_seq if self.last_seq is not None else 0
-        payload = struct.pack("<BBHHBB", MAGIC, KIND_SENSORS, self.reply_seq, ack,
-                              self.read_sensors() & 0xFF, flags)
-        self.reply_seq = (self.reply_seq + 1) % SEQ_MODULUS
-        try:
-            self.sock.sendto(payload + bytes([crc8(payload)]), addr)
+        bits = self.read_sensors() & 0xFF
+        if self.mac is None:
+            body = struct.pack("<BBHHBB", MAGIC, KIND_SENSORS, self.reply_seq, ack, bits, flags)
+            datagram = body + bytes([crc8(body)])
+            self.reply_seq = (self.reply_seq + 1) % SEQ_MODULUS
+        else:
+            body = (struct.pack("<BB", MAGIC, KIND_SENSORS_V2) + self.car_nonce
+                    + struct.pack("<IIBB", self.reply_seq, ack, bits, flags))
+            datagram = body + self.mac.tag(self.driver_nonce + body)
+            self.reply_seq += 1
+        if self._send(datagram, addr):
             self.counters["replies"] += 1
+
+    def _send(self, datagram, addr):
+        try:
+            self.sock.sendto(datagram, addr)
+            return True
         except OSError:
-            pass  # the driver went away; the watchdog handles the rest
+            return False  # the driver went away; the watchdog handles the rest
 
     def check_watchdog(self):
         """Stop the motors once no valid command has arrived for watchdog_ms."""
@@ -128,7 +275,8 @@ class CarLink:
             self.set_motors(0, 0)
             self.stopped = True
             self.tripped = True
-            self.last_seq = None  # the next controller may start from any sequence number
+            if self.mac is None:
+                self.last_seq = None  # version 1: the next controller may start from any sequence number
             self.counters["watchdog_stops"] += 1
 
     def poll(self, timeout_ms):
@@ -167,8 +315,10 @@ def main():  # pragma: no cover - runs on the board
     import socket
     import time
 
+    insecure = False
     try:
-        import wifi_config  # a file on the board: SSID = "...", PASSWORD = "..."
+        import wifi_config  # a file on the board: SSID = "...", PASSWORD = "...", optionally INSECURE = True
+        insecure = getattr(wifi_config, "INSECURE", False)
         sta = network.WLAN(network.STA_IF)
         sta.active(True)
         sta.connect(wifi_config.SSID, wifi_config.PASSWORD)
@@ -177,6 +327,18 @@ def main():  # pragma: no cover - runs on the board
         print("car at", sta.ifconfig()[0], "port", UDP_PORT)
     except ImportError:
         print("no wifi_config.py; using the existing WiFi setup")
+    try:
+        key = load_key()
+    except ValueError as err:
+        print("car.key is damaged (" + str(err) + "); make a new one with `stochact car-pair`")
+        return
+    if key is None and not insecure:
+        print("no car.key on the board, so the motors stay off: run `stochact car-pair`, then "
+              "`mpremote cp ~/.config/stochact/car.key :car.key` (or INSECURE = True in wifi_config.py "
+              "for a bench test)")
+        return
+    if key is None:
+        print("WARNING: INSECURE = True: no authentication, anyone on this network can drive the car")
     left = machine.PWM(machine.Pin(LEFT_PIN), freq=PWM_FREQ, duty=0)
     right = machine.PWM(machine.Pin(RIGHT_PIN), freq=PWM_FREQ, duty=0)
     i2c = machine.I2C(sda=machine.Pin(I2C_SDA), scl=machine.Pin(I2C_SCL))
@@ -189,7 +351,7 @@ def main():  # pragma: no cover - runs on the board
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("0.0.0.0", UDP_PORT))
-    link = CarLink(sock, left, right, read_sensors, time.ticks_ms, time.ticks_diff)
+    link = CarLink(sock, key, left, right, read_sensors, time.ticks_ms, time.ticks_diff)
     try:
         link.run()
     finally:
