@@ -10,6 +10,7 @@ import pytest
 
 import stochact
 from stochact.link import LinkError, format_address
+from stochact.link.auth import load_key
 from stochact.link.car_server import CarSimConfig, CarSimServer
 from stochact.link.client import CarClient
 from stochact.link.faults import FaultConfig, FaultProxy
@@ -29,12 +30,14 @@ def drive_with_expert(server: CarSimServer, client: CarClient, timeout: float) -
         time.sleep(period)
 
 
-def test_scripted_driver_completes_drive_straight_through_faults():
+@pytest.mark.parametrize("attacks", [False, True], ids=["faults", "faults+attacks"])
+def test_scripted_driver_completes_drive_straight_through_faults(key, attacks):
     config = CarSimConfig(listen="127.0.0.1:0", time_scale=4.0, seed=0)
-    faults = FaultConfig(loss=0.3, reorder=0.2, duplicate=0.15, garbage=0.15)
-    with CarSimServer(config) as server, FaultProxy(format_address(server.address), config=faults, seed=1) as proxy:
+    forgeries = dict(forge=0.1, bitflip=0.1, replay=0.1) if attacks else {}
+    faults = FaultConfig(loss=0.3, reorder=0.2, duplicate=0.15, garbage=0.15, **forgeries)
+    with CarSimServer(config, key) as server, FaultProxy(format_address(server.address), config=faults, seed=1) as proxy:
         server.start(), proxy.start()
-        with CarClient(format_address(proxy.address)) as client:
+        with CarClient(format_address(proxy.address), key) as client:
             client.connect()
             drive_with_expert(server, client, timeout=20.0)
             car, link = server.counters, proxy.counters
@@ -47,22 +50,29 @@ def test_scripted_driver_completes_drive_straight_through_faults():
     assert 0.2 < link["to_car/lost"] / sent < 0.4, link
     assert link["to_car/reordered"] > 0 and link["to_car/duplicated"] > 0 and link["to_car/garbage"] > 0
     assert car["duplicate"] > 0 and car["stale"] > 0
-    assert car["checksum"] + car["malformed"] + car["oversized"] == link["to_car/garbage"]
-    assert car["accepted"] < sent * 0.8
+    junk = car["bad_mac"] + car["malformed"] + car["oversized"] + car["replay"] + car["unauthenticated"]
+    injected = sum(link[f"to_car/{name}"] for name in ("garbage", "forged", "bitflipped"))
+    assert junk >= injected > 0  # a flipped or replayed Hello may also land in `busy` or `duplicate`
+    assert car["accepted"] <= driver["sent"]  # nothing but the driver's own commands moved the car
+    if attacks:
+        assert link["to_car/forged"] > 0 and link["to_car/bitflipped"] > 0 and link["to_car/replayed"] > 0
     # The driver's side filters the car's damaged replies the same way.
-    assert driver["accepted"] > 0 and driver["checksum"] + driver["malformed"] + driver["oversized"] > 0
+    assert driver["accepted"] > 0 and driver["bad_mac"] + driver["malformed"] + driver["oversized"] > 0
 
 
-def test_motors_stop_within_half_a_second_of_the_driver_dying():
-    with CarSimServer(CarSimConfig(listen="127.0.0.1:0")) as server:
+def test_motors_stop_within_half_a_second_of_the_driver_dying(key_file):
+    with CarSimServer(CarSimConfig(listen="127.0.0.1:0"), load_key(key_file)) as server:
         server.start()
         driver = textwrap.dedent(f"""
             import time
+            from pathlib import Path
+            from stochact.link.auth import load_key
             from stochact.link.client import CarClient
-            client = CarClient("{format_address(server.address)}")
+            client = CarClient("{format_address(server.address)}", load_key(Path({str(key_file)!r})))
             while True:
                 client.send(0.6, 0.6)
                 time.sleep(0.2)  # 5 Hz, as in the paper
+                client.poll()  # the car's Welcome, then its readings
         """)
         proc = subprocess.Popen([sys.executable, "-c", driver])
         try:
@@ -82,26 +92,26 @@ def test_motors_stop_within_half_a_second_of_the_driver_dying():
         assert server.counters["watchdog_stops"] >= 1  # the watchdog, not a stop command, stopped it
 
 
-def test_busy_port_is_a_link_error():
-    with CarSimServer(CarSimConfig(listen="127.0.0.1:0")) as server:
+def test_busy_port_is_a_link_error(key):
+    with CarSimServer(CarSimConfig(listen="127.0.0.1:0"), key) as server:
         with pytest.raises(LinkError, match=f"cannot listen on 127.0.0.1:{server.address[1]}"):
-            CarSimServer(CarSimConfig(listen=format_address(server.address)))
+            CarSimServer(CarSimConfig(listen=format_address(server.address)), key)
 
 
-def test_unreachable_car_is_a_link_error():
-    with CarSimServer(CarSimConfig(listen="127.0.0.1:0")) as server:
+def test_unreachable_car_is_a_link_error(key):
+    with CarSimServer(CarSimConfig(listen="127.0.0.1:0"), key) as server:
         port = server.address[1]  # a port that was free a moment ago, and is closed now
-    with CarClient(f"127.0.0.1:{port}") as client, pytest.raises(LinkError, match="unreachable"):
+    with CarClient(f"127.0.0.1:{port}", key) as client, pytest.raises(LinkError, match="unreachable"):
         client.connect(timeout=0.3)
 
 
-def test_silent_car_is_a_link_error():
+def test_silent_car_is_a_link_error(key):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))
-        with CarClient(format_address(silent.getsockname())) as client:
-            with pytest.raises(LinkError, match="no reply within 0.2 s"):
+        with CarClient(format_address(silent.getsockname()), key) as client:
+            with pytest.raises(LinkError, match="no reply within 0.2 s.*paired with this key"):
                 client.connect(timeout=0.2)
-        assert silent.recv(64)  # the stop commands did go out
+        assert silent.recv(64)[:2] == b"\x5a\x21"  # the Hellos did go out
 
 
 def test_unknown_car_task():

@@ -1,12 +1,24 @@
-"""Wire format, and the firmware's filtering and watchdog, checked without a network or a task."""
+"""Wire format, and the firmware's filtering and watchdog, checked without a network or a task.
 
+Version 1 (unauthenticated, `--insecure`) first, then version 2: the handshake, sealed commands and
+replies, and everything a forger or a replayer could try, straight against the firmware's `CarLink`.
+"""
+
+import hashlib
+import hmac
+import inspect
+import os
+import shlex
 import struct
+import subprocess
+import textwrap
 
 import numpy as np
 import pytest
 
 from stochact.link import LinkError, parse_address
 from stochact.link import protocol as p
+from stochact.link.auth import KEY_SIZE, CarKey, generate_key, new_nonce
 from stochact.link.firmware import main as fw
 
 
@@ -111,8 +123,9 @@ class FakeClock:
 
 @pytest.fixture
 def car():
+    """A version-1 car (no key)."""
     sock, clock = FakeSocket(), FakeClock()
-    link = fw.CarLink(sock, FakePWM(), FakePWM(), lambda: 0b00011000, clock)
+    link = fw.CarLink(sock, None, FakePWM(), FakePWM(), lambda: 0b00011000, clock)
     return link, sock, clock
 
 
@@ -183,13 +196,259 @@ def test_firmware_flags_a_watchdog_stop_once(car):
 def test_firmware_stays_within_micropython():
     """The board runs MicroPython: no f-strings, annotations, dataclasses or host-only imports."""
     import ast
-    import inspect
 
     tree = ast.parse(inspect.getsource(fw))
     imported = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import)
                 for alias in node.names}
     imported |= {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
-    assert imported <= {"ustruct", "struct", "machine", "network", "socket", "time", "wifi_config"}, imported
+    assert imported <= {"ustruct", "struct", "uhashlib", "hashlib", "ubinascii", "binascii", "uos", "os",
+                        "machine", "network", "socket", "time", "wifi_config"}, imported
+    # Of the modules both interpreters have, only what MicroPython's (ESP8266 port) provides.
+    micropython_has = {"hashlib": {"sha256"}, "binascii": {"unhexlify"}, "os": {"urandom"},
+                       "struct": {"pack", "unpack"}}
+    used = {(node.value.id, node.attr) for node in ast.walk(tree)
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in micropython_has}
+    assert all(attr in micropython_has[module] for module, attr in used), used
     assert not any(isinstance(node, (ast.JoinedStr, ast.AnnAssign)) for node in ast.walk(tree))
     assert not any(isinstance(node, ast.FunctionDef) and (node.returns or any(a.annotation for a in node.args.args))
                    for node in ast.walk(tree))
+
+
+# ---- version 2: authenticated ----------------------------------------------------------------
+
+OUTCOMES = ("accepted", "sessions", "oversized", "malformed", "checksum", "unauthenticated", "replay",
+            "bad_mac", "busy", "duplicate", "stale")
+
+
+def every_datagram_counted(link):
+    return sum(link.counters[name] for name in OUTCOMES) == link.counters["received"]
+
+
+def test_v2_sizes_agree_with_the_firmware():
+    assert (p.HELLO_SIZE, p.WELCOME_SIZE, p.COMMAND_V2_SIZE, p.SENSORS_V2_SIZE) == (26, 34, 34, 36)
+    assert (fw.HELLO_SIZE, fw.COMMAND_V2_SIZE, fw.KEY_SIZE) == (p.HELLO_SIZE, p.COMMAND_V2_SIZE, KEY_SIZE)
+    assert p.MAX_DATAGRAM == fw.MAX_DATAGRAM >= p.SENSORS_V2_SIZE
+    assert {p.KIND_HELLO, p.KIND_COMMAND_V2} == {fw.KIND_HELLO, fw.KIND_COMMAND_V2}
+
+
+@pytest.mark.parametrize("key_size", [0, 1, 32, 64, 65, 200])
+def test_firmware_hmac_equals_cpythons(key_size):
+    rng = np.random.default_rng(key_size)
+    key = rng.bytes(key_size)
+    for size in (0, 1, 26, 55, 64, 119, 300):
+        message = rng.bytes(size)
+        assert fw.Hmac(key).digest(message) == hmac.new(key, message, hashlib.sha256).digest()
+
+
+def test_firmware_tag_equals_the_hosts():
+    key = generate_key()
+    message = b"\x5a\x23" + bytes(range(30))
+    assert fw.Hmac(key.secret).tag(message) == key.tag(message) and len(key.tag(message)) == 16
+    assert fw.same_bytes(b"abc", b"abc") and not fw.same_bytes(b"abc", b"abd") and not fw.same_bytes(b"ab", b"abc")
+
+
+def test_key_never_shows():
+    key = generate_key()
+    assert key.secret.hex() not in repr(key) and key.secret.hex() not in str(key)
+    with pytest.raises(ValueError, match="32 bytes, got 5"):
+        CarKey(b"short")
+
+
+@pytest.fixture
+def secure_car():
+    """A paired car (version 2) and its key."""
+    key, sock, clock = generate_key(), FakeSocket(), FakeClock()
+    link = fw.CarLink(sock, key.secret, FakePWM(), FakePWM(), lambda: 0b00011000, clock)
+    return link, sock, clock, key
+
+
+def handshake(link, sock, key, driver_nonce=None):
+    """Say Hello as a driver would; returns the session the car's Welcome names."""
+    driver_nonce = driver_nonce or new_nonce()
+    sock.inbox.append(p.encode_hello(key, driver_nonce))
+    link.poll(0)
+    return p.Session(key, p.decode_welcome(key, sock.sent[-1], driver_nonce), driver_nonce)
+
+
+def test_sealed_commands_move_the_car_and_replies_verify(secure_car):
+    link, sock, _, key = secure_car
+    session = handshake(link, sock, key)
+    assert link.counters["sessions"] == 1 and deliver(link, sock, b"") == (0, 0)
+    assert deliver(link, sock, session.seal_command(p.Command(1, 600, 500))) == (600, 500)
+    reply = session.open_sensors(sock.sent[-1])
+    assert (reply.seq, reply.ack, reply.bits) == (0, 1, 0b00011000)
+    assert deliver(link, sock, session.seal_command(p.Command(1, 9, 9))) == (600, 500)  # duplicate: a poll
+    assert session.open_sensors(sock.sent[-1]).seq == 1
+    assert deliver(link, sock, session.seal_command(p.Command(0, 9, 9))) == (600, 500)  # late
+    assert deliver(link, sock, session.seal_command(p.Command(70000, 700, 0))) == (700, 0)  # u32: no wrap
+    c = link.counters
+    assert (c["accepted"], c["duplicate"], c["stale"], c["replies"]) == (2, 1, 1, 4) and every_datagram_counted(link)
+
+
+def test_forged_and_bit_flipped_commands_are_dropped(secure_car):
+    link, sock, _, key = secure_car
+    session = handshake(link, sock, key)
+    deliver(link, sock, session.seal_command(p.Command(1, 600, 500)))
+    sent = len(sock.sent)
+    # The session nonce travels in clear, so a forger has it; without the key the tag is all it lacks.
+    wrong_key = p.Session(generate_key(), session.car_nonce, session.driver_nonce)
+    real = session.seal_command(p.Command(2, 1023, 0))
+    forgeries = [wrong_key.seal_command(p.Command(2, 1023, 0)), real[:-16] + bytes(16)]
+    for bit in range(len(real) * 8):
+        flipped = bytearray(real)
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        forgeries.append(bytes(flipped))
+    for data in forgeries:
+        assert deliver(link, sock, data) == (600, 500)
+    c = link.counters
+    # A flip in the header makes another kind, one in the session field names another session; the rest
+    # (and both forgeries) fail the tag.
+    assert c["malformed"] + c["unauthenticated"] == 2 * 8 and c["replay"] == 8 * 8
+    assert c["bad_mac"] == len(real) * 8 - 10 * 8 + 2
+    assert c["accepted"] == 1 and len(sock.sent) == sent and every_datagram_counted(link)  # no reply to a forgery
+    assert deliver(link, sock, real) == (1023, 0)  # the genuine one still lands
+
+
+def test_a_rebooted_car_refuses_the_captured_session(secure_car):
+    link, sock, clock, key = secure_car
+    hello_nonce = new_nonce()
+    session = handshake(link, sock, key, hello_nonce)
+    captured = [p.encode_hello(key, hello_nonce)] + [session.seal_command(p.Command(s, 800, 800)) for s in range(5)]
+    for data in captured[1:]:
+        deliver(link, sock, data)
+    rebooted = fw.CarLink(FakeSocket(), key.secret, FakePWM(), FakePWM(), lambda: 0, clock)
+    for _ in range(3):
+        for data in captured:  # the old Hello opens a new session, with a fresh nonce: the commands name the old
+            assert deliver(rebooted, rebooted.sock, data) == (0, 0)
+    c = rebooted.counters
+    assert (c["accepted"], c["sessions"], c["duplicate"], c["replay"]) == (0, 1, 2, 15) and every_datagram_counted(rebooted)
+
+
+def test_a_rebooted_driver_takes_over_and_its_old_session_is_dead(secure_car):
+    link, sock, clock, key = secure_car
+    old = handshake(link, sock, key)
+    old_commands = [old.seal_command(p.Command(s, 800, 800)) for s in range(1, 4)]
+    deliver(link, sock, old_commands[0])
+    # While a driver is in control, another Hello (a replay, or a second driver) cannot cut it off.
+    sock.inbox.append(p.encode_hello(key, new_nonce()))
+    link.poll(0)
+    assert link.counters["busy"] == 1 and deliver(link, sock, old_commands[1]) == (800, 800)
+    # The driver reboots; once the car's watchdog has stopped the motors, its new Hello is answered.
+    clock.ms += fw.WATCHDOG_MS
+    link.poll(0)
+    new = handshake(link, sock, key)
+    assert new.car_nonce != old.car_nonce and link.counters["sessions"] == 2
+    for data in old_commands:
+        assert deliver(link, sock, data) == (0, 0)
+    assert link.counters["replay"] == 3
+    assert deliver(link, sock, new.seal_command(p.Command(0, 300, 300))) == (300, 300)
+
+
+def test_the_watchdog_does_not_reopen_a_sessions_window(secure_car):
+    """Version 1 reopened it so a restarted driver could count from 0; in version 2 that is a new session."""
+    link, sock, clock, key = secure_car
+    session = handshake(link, sock, key)
+    early = session.seal_command(p.Command(1, 900, 900))
+    deliver(link, sock, early)
+    deliver(link, sock, session.seal_command(p.Command(2, 0, 0)))
+    clock.ms += fw.WATCHDOG_MS
+    link.poll(0)
+    assert link.counters["watchdog_stops"] == 1
+    assert deliver(link, sock, early) == (0, 0) and link.counters["stale"] == 1
+
+
+def test_a_paired_car_refuses_version_1_and_says_why_once(secure_car, capsys):
+    link, sock, _, key = secure_car
+    handshake(link, sock, key)
+    sent = len(sock.sent)
+    for seq in range(5):
+        assert deliver(link, sock, command(seq)) == (0, 0)
+    assert link.counters["unauthenticated"] == 5 and len(sock.sent) == sent
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and "unauthenticated" in lines[0] and "stochact car-pair" in lines[0]
+
+
+def test_a_forged_hello_gets_no_welcome(secure_car):
+    link, sock, _, _ = secure_car
+    sock.inbox.append(p.encode_hello(generate_key(), new_nonce()))
+    link.poll(0)
+    assert link.counters["bad_mac"] == 1 and link.car_nonce is None and not sock.sent
+
+
+def test_paired_firmware_drops_junk_without_crashing(secure_car):
+    link, sock, _, key = secure_car
+    session = handshake(link, sock, key)
+    deliver(link, sock, session.seal_command(p.Command(1, 600, 500)))
+    rng = np.random.default_rng(0)
+    junk = [rng.bytes(int(n)) for n in rng.integers(0, 80, size=300)]
+    junk += [b"\x5a\x23" + session.car_nonce + rng.bytes(24), bytes(1000), b"\x5a\x21" + bytes(30)]
+    for data in junk:
+        assert deliver(link, sock, data) == (600, 500)
+    assert link.counters["accepted"] == 1 and every_datagram_counted(link)
+
+
+def test_driver_side_drops_replies_of_other_sessions_and_keys():
+    key = generate_key()
+    sock, clock = FakeSocket(), FakeClock()
+    car = fw.CarLink(sock, key.secret, FakePWM(), FakePWM(), lambda: 3, clock)
+    first = handshake(car, sock, key)
+    deliver(car, sock, first.seal_command(p.Command(0, 1, 1)))
+    old_reply = sock.sent[-1]
+    assert first.open_sensors(old_reply).bits == 3
+    clock.ms += fw.WATCHDOG_MS
+    car.poll(0)
+    second = handshake(car, sock, key)  # the driver rebooted
+    reasons = {}
+    for name, session, data in [
+        ("replay", second, old_reply),
+        ("bad_mac", p.Session(generate_key(), first.car_nonce, first.driver_nonce), old_reply),
+        ("unauthenticated", second, p.encode_sensors(p.Sensors(1, 1, 0))),
+        ("malformed", second, old_reply[:-1]),
+    ]:
+        with pytest.raises(p.DecodeError) as err:
+            session.open_sensors(data)
+        reasons[name] = err.value.reason.value
+    assert reasons == {name: name for name in reasons}
+    with pytest.raises(p.DecodeError, match="another hello"):
+        p.decode_welcome(key, sock.sent[-1], first.driver_nonce)
+
+
+MICROPYTHON = os.environ.get("STOCHACT_MICROPYTHON")
+"""A command that runs the MicroPython script named after it (the unix port, or the WebAssembly port
+under Node); where CI has one, the firmware is checked under the real interpreter too."""
+
+
+@pytest.mark.skipif(not MICROPYTHON, reason="set STOCHACT_MICROPYTHON to a MicroPython command")
+def test_firmware_runs_under_micropython(tmp_path):
+    key, driver_nonce = generate_key(), new_nonce()
+    script = tmp_path / "check.py"
+    script.write_text(textwrap.dedent(f"""
+        import binascii
+        firmware = {{"__name__": "firmware"}}
+        exec({inspect.getsource(fw)!r}, firmware)
+        for size in (0, 32, 65, 200):
+            print(binascii.hexlify(firmware["Hmac"](bytes(range(size))).digest(b"stochact" * size)).decode())
+
+        class Socket:
+            sent = []
+            def sendto(self, data, addr):
+                self.sent.append(data)
+
+        class Motor:
+            def duty(self, value):
+                self.value = value
+
+        sock, left = Socket(), Motor()
+        car = firmware["CarLink"](sock, {key.secret!r}, left, Motor(), lambda: 5, lambda: 0,
+                                  random_bytes=lambda n: b"N" * n)
+        print(car.handle({p.encode_hello(key, driver_nonce)!r}, None))
+        print(binascii.hexlify(sock.sent[-1]).decode())
+    """))
+    result = subprocess.run([*shlex.split(MICROPYTHON), str(script)], capture_output=True, text=True, timeout=120,
+                            stdin=subprocess.DEVNULL)
+    lines = result.stdout.split()
+    assert result.returncode == 0 and len(lines) == 6, result.stdout + result.stderr[-2000:]
+    for size, line in zip((0, 32, 65, 200), lines):
+        assert line == hmac.new(bytes(range(size)), b"stochact" * size, hashlib.sha256).hexdigest()
+    assert lines[4] == "sessions"
+    assert p.decode_welcome(key, bytes.fromhex(lines[5]), driver_nonce) == b"N" * 8
