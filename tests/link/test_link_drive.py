@@ -126,7 +126,8 @@ def test_cli_car_sim_busy_port(cli, car, key_file):
 
 
 def test_cli_car_sim_runs_and_reports(cli, key_file):
-    result = CliRunner().invoke(cli, ["car-sim", "--listen", "127.0.0.1:0", "--duration", "0.3", "--key", str(key_file)])
+    result = CliRunner().invoke(cli, ["car-sim", "--listen", "127.0.0.1:0", "--duration", "0.3",
+                                      "--key", str(key_file)])
     assert result.exit_code == 0, result.output
     assert "car-sim: stochact/DriveStraight-v0 on 127.0.0.1:" in result.output and "bad_mac=0" in result.output
 
@@ -140,12 +141,14 @@ def test_cli_car_sim_window_headless(cli, key_file):
 
 @pytest.mark.parametrize("command", ["car-sim", "drive"])
 def test_cli_refuses_to_run_unpaired(cli, checkpoint, tmp_path, command):
-    args = ["car-sim", "--listen", "127.0.0.1:0"] if command == "car-sim" else ["drive", str(checkpoint), "--car", "127.0.0.1:9"]
+    args = {"car-sim": ["car-sim", "--listen", "127.0.0.1:0"],
+            "drive": ["drive", str(checkpoint), "--car", "127.0.0.1:9"]}[command]
     missing = tmp_path / "absent.key"
     result = CliRunner().invoke(cli, [*args, "--key", str(missing)])
     one_line_error(result, f"no car key at {missing}")
     assert "stochact car-pair" in result.output and "--insecure" in result.output
-    one_line_error(CliRunner().invoke(cli, [*args, "--key", str(missing), "--insecure"]), "--insecure and --key exclude")
+    both = CliRunner().invoke(cli, [*args, "--key", str(missing), "--insecure"])
+    one_line_error(both, "--insecure and --key exclude each other")
 
 
 def test_cli_insecure_bench_test_warns_and_drives(cli, checkpoint):

@@ -35,7 +35,8 @@ def test_scripted_driver_completes_drive_straight_through_faults(key, attacks):
     config = CarSimConfig(listen="127.0.0.1:0", time_scale=4.0, seed=0)
     forgeries = dict(forge=0.1, bitflip=0.1, replay=0.1) if attacks else {}
     faults = FaultConfig(loss=0.3, reorder=0.2, duplicate=0.15, garbage=0.15, **forgeries)
-    with CarSimServer(config, key) as server, FaultProxy(format_address(server.address), config=faults, seed=1) as proxy:
+    with (CarSimServer(config, key) as server,
+          FaultProxy(format_address(server.address), config=faults, seed=1) as proxy):
         server.start(), proxy.start()
         with CarClient(format_address(proxy.address), key) as client:
             client.connect()

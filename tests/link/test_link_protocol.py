@@ -207,7 +207,8 @@ def test_firmware_stays_within_micropython():
     micropython_has = {"hashlib": {"sha256"}, "binascii": {"unhexlify"}, "os": {"urandom"},
                        "struct": {"pack", "unpack"}}
     used = {(node.value.id, node.attr) for node in ast.walk(tree)
-            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in micropython_has}
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+            and node.value.id in micropython_has}
     assert all(attr in micropython_has[module] for module, attr in used), used
     assert not any(isinstance(node, (ast.JoinedStr, ast.AnnAssign)) for node in ast.walk(tree))
     assert not any(isinstance(node, ast.FunctionDef) and (node.returns or any(a.annotation for a in node.args.args))
@@ -321,7 +322,8 @@ def test_a_rebooted_car_refuses_the_captured_session(secure_car):
         for data in captured:  # the old Hello opens a new session, with a fresh nonce: the commands name the old
             assert deliver(rebooted, rebooted.sock, data) == (0, 0)
     c = rebooted.counters
-    assert (c["accepted"], c["sessions"], c["duplicate"], c["replay"]) == (0, 1, 2, 15) and every_datagram_counted(rebooted)
+    assert (c["accepted"], c["sessions"], c["duplicate"], c["replay"]) == (0, 1, 2, 15)
+    assert every_datagram_counted(rebooted)
 
 
 def test_a_rebooted_driver_takes_over_and_its_old_session_is_dead(secure_car):

@@ -140,7 +140,8 @@ def cli():
 @pytest.mark.parametrize("args, message", [
     (["stochact/Nope-v0", "--input", "keyboard"], "unknown task 'stochact/Nope-v0'"),
     (["stochact/DriveStraight-v0", "--input", "wheel"], "unknown input 'wheel'"),
-    (["stochact/DriveStraight-v0", "--input", "keyboard", "--car", "127.0.0.1:9", "--key", "/nonexistent/car.key"], "no car key"),
+    (["stochact/DriveStraight-v0", "--input", "keyboard", "--car", "127.0.0.1:9", "--key", "/absent/car.key"],
+     "no car key at /absent/car.key"),
 ])
 def test_teleop_cli_bad_input_is_one_line(cli, tmp_path, args, message):
     result = CliRunner().invoke(cli, ["teleop", *args, "--out", str(tmp_path / "x.hdf5")])

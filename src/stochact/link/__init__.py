@@ -1,6 +1,7 @@
-"""The car's UDP link: wire format, the simulated car, the driver-side client, and the car's firmware.
+"""The car's UDP link: wire format, pairing key, the simulated car, the driver-side client, and the firmware.
 
-The byte layout is in docs/car-protocol.md. Everything binds to loopback unless told otherwise.
+The byte layout and threat model are in docs/car-protocol.md. Everything binds to loopback unless told
+otherwise, and only a driver holding the car's pairing key can move it unless told `--insecure`.
 """
 
 from __future__ import annotations

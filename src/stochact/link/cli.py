@@ -35,7 +35,7 @@ def _one_line_errors():
 
 
 KEY_OPTION = typer.Option(
-    None, "--key", help=f"The car's pairing key file from `stochact car-pair` [default: {DEFAULT_KEY_PATH}].")
+    None, "--key", help=f"The car's pairing key file from `stochact car-pair` (default {DEFAULT_KEY_PATH}).")
 INSECURE_OPTION = typer.Option(
     False, "--insecure", help="Bench tests only: the old unauthenticated protocol, which anyone nearby can drive.")
 
@@ -197,8 +197,8 @@ def drive_command(
 
 
 def car_pair(
-    key: Optional[Path] = typer.Option(None, "--key", help=f"Where to write the key [default: {DEFAULT_KEY_PATH}]."),
-    force: bool = typer.Option(False, help="Replace an existing key (unpairs every car that has it)."),
+    key: Optional[Path] = typer.Option(None, "--key", help=f"Where to write the key (default {DEFAULT_KEY_PATH})."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing key (unpairs every car that has it)."),
 ) -> None:
     """Make a new pairing key for a car; copy it to the car by cable, never over the air."""
     with _one_line_errors():

@@ -3,10 +3,13 @@
 Version 2, the default, is authenticated: a handshake agrees a session, then every datagram names the
 session (the car's nonce) and ends in a tag, HMAC-SHA256 truncated to 16 bytes (`stochact.link.auth`):
 
-    Hello    (driver -> car, 26 bytes): magic 0x5A | kind 0x21 | driver nonce 8 | tag 16
-    Welcome  (car -> driver, 34 bytes): magic 0x5A | kind 0x22 | car nonce 8 | driver nonce 8 | tag 16
-    Command  (driver -> car, 34 bytes): magic 0x5A | kind 0x23 | car nonce 8 | seq u32 | left u16 | right u16 | tag 16
-    Sensors  (car -> driver, 36 bytes): magic 0x5A | kind 0x24 | car nonce 8 | seq u32 | ack u32 | bits u8 | flags u8 | tag 16
+    Hello    (driver -> car, 26 bytes): 0x5A | 0x21 | driver nonce 8 | tag 16
+    Welcome  (car -> driver, 34 bytes): 0x5A | 0x22 | car nonce 8 | driver nonce 8 | tag 16
+    Command  (driver -> car, 34 bytes): 0x5A | 0x23 | car nonce 8 | seq u32 | left u16 | right u16 | tag 16
+    Sensors  (car -> driver, 36 bytes): 0x5A | 0x24 | car nonce 8 | seq u32 | ack u32 | bits u8 | flags u8 | tag 16
+
+(magic, then kind). Hello and Welcome are tagged over the bytes before the tag; Command and Sensors
+over the driver nonce followed by those bytes.
 
 Version 1, the legacy format kept for bench tests (`--insecure`), has no authentication; its two
 datagrams end in a CRC-8 of the bytes before it:
@@ -42,6 +45,7 @@ PWM_MAX = 1023
 SEQ_MODULUS = 1 << 16
 """Version 1's u16 sequence numbers wrap; version 2's u32 ones never do within a session."""
 SESSION_SEQ_LIMIT = 1 << 32
+"""Version 2's seq is u32: 13 years of commands at 10 a second before a session would run out."""
 
 _COMMAND = struct.Struct("<BBHHH")  # magic, kind, seq, left, right  (+ crc byte)
 _SENSORS = struct.Struct("<BBHHBB")  # magic, kind, seq, ack, bits, flags  (+ crc byte)
@@ -224,12 +228,9 @@ class Session:
     car_nonce: bytes
     driver_nonce: bytes
 
-    def _tag(self, body: bytes) -> bytes:
-        return self.key.tag(self.driver_nonce + body)
-
     def seal_command(self, command: Command) -> bytes:
         body = _COMMAND_V2.pack(MAGIC, KIND_COMMAND_V2, self.car_nonce, command.seq, command.left, command.right)
-        return body + self._tag(body)
+        return body + self.key.tag(self.driver_nonce + body)
 
     def open_sensors(self, data: bytes) -> Sensors:
         _check_sealed(data, SENSORS_V2_SIZE, KIND_SENSORS_V2)
