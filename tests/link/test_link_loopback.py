@@ -1,5 +1,6 @@
 """The link end to end on loopback: the simulated car, its firmware, the client, and injected faults."""
 
+import math
 import socket
 import subprocess
 import sys
@@ -48,7 +49,7 @@ def test_scripted_driver_completes_drive_straight_through_faults(key, attacks):
     assert episode.success, f"episode failed ({episode.failure}) after {episode.steps} steps; car {car}"
     # The proxy did what it was asked, and the car saw and dropped each kind of damage.
     sent = link["to_car/in"]
-    assert 0.2 < link["to_car/lost"] / sent < 0.4, link
+    assert abs(link["to_car/lost"] / sent - faults.loss) < 3 * math.sqrt(faults.loss * (1 - faults.loss) / sent), link
     assert link["to_car/reordered"] > 0 and link["to_car/duplicated"] > 0 and link["to_car/garbage"] > 0
     assert car["duplicate"] > 0 and car["stale"] > 0
     junk = car["bad_mac"] + car["malformed"] + car["oversized"] + car["replay"] + car["unauthenticated"]

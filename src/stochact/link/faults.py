@@ -82,7 +82,7 @@ class _Direction:
             (c.replay, "replayed", self._replay),
         )
         for chance, counter, make in injections:
-            if rng.random() < chance and (injected := make()) is not None:
+            if chance and rng.random() < chance and (injected := make()) is not None:
                 send(injected)
                 self.counters[f"{self.name}/{counter}"] += 1
         self.captured.append(data)
