@@ -25,6 +25,7 @@ from PIL import Image, ImageGrab, features
 
 import stochact
 from stochact.data.hdf5 import load_demonstrations
+from stochact.link.auth import generate_key, write_key
 from stochact.teleop.session import TeleopConfig
 
 SRC = Path(stochact.__file__).resolve().parents[1]
@@ -234,16 +235,17 @@ def free_udp_port() -> int:
 
 def test_car_sim_window_shows_the_car_driven_from_a_teleop_window(display, tmp_path):
     task, address = "stochact/DriveStraight-v0", f"127.0.0.1:{free_udp_port()}"
+    key = str(write_key(tmp_path / "car.key", generate_key()))
     frame = expected_picture(task)
     sim = stochact_command(display, "car-sim", "--window", "--task", task, "--listen", address,
-                           "--duration", "40")
+                           "--duration", "40", "--key", key)
     teleop = None
     try:
         sim_window = find_window(display, "stochact car-sim", sim)
         before = wait_for_scene(display, sim_window, frame, (1200, 640), timeout=10.0)
         out = tmp_path / "car.hdf5"
         teleop = stochact_command(display, "teleop", task, "--out", str(out), "--input", "keyboard",
-                                  "--car", address, "--episodes", "1")
+                                  "--car", address, "--key", key, "--episodes", "1")
         window = find_window(display, "stochact teleop", teleop)
         xdotool(display, "windowfocus", window)
         time.sleep(1.0)  # the link view's first frames

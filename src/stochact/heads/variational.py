@@ -6,10 +6,11 @@
     decoder    p(a | o, z)  factorised over dimensions: within one z the dimensions are independent, and z carries
                             the correlation between them (which mode the expert chose)
 
-Training maximises the beta-weighted ELBO, E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z|o)). For a categorical
-latent the expectation is summed exactly over its `latent_size` values (the decoder runs once per value); the paper's
-straight-through Gumbel-softmax estimate, with an annealed temperature, is one option away. The Gaussian latent uses
-the reparameterisation trick. At test time z is drawn from the prior, never fixed at its mean, so every mode keeps
+For a categorical latent, training maximises the exact marginal likelihood, summed over its `latent_size` values (the
+decoder runs once per value), and fits q to the exact posterior; the paper's beta-weighted ELBO,
+E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z|o)), with a straight-through Gumbel-softmax whose temperature is
+annealed, is one option away (`estimator="gumbel"`). The Gaussian latent trains on that ELBO with the
+reparameterisation trick. At test time z is drawn from the prior, never fixed at its mean, so every mode keeps
 its share.
 
 Defaults differ from the paper's set-up where our measurements on the synthetic problems (README, "Variational
@@ -46,9 +47,11 @@ class VariationalConfig(IndependentConfig):
     latent_size: int = 8
     """Categories of the categorical latent (at least the number of modes), or dimensions of the Gaussian one."""
     estimator: Literal["exact", "gumbel"] = "exact"
-    """How E_q[log p(a|o,z)] is computed for a categorical latent: "exact" sums over every z (no gradient noise; on
-    random joints the Gumbel estimate stalled with z encoding too little and emitted combinations off the
-    support), "gumbel" is the paper's one-sample straight-through Gumbel-softmax."""
+    """Training objective for a categorical latent. "exact": the marginal likelihood log sum_z p(z|o) p(a|o,z), which
+    is the ELBO at its optimum q = p(z|o,a); q is fitted to that exact posterior, and beta and the warm-up do not
+    apply. "gumbel": the paper's beta-ELBO with a one-sample straight-through Gumbel-softmax. On 20 random joints the
+    Gumbel estimate (and the exactly summed ELBO with a learned q) left z encoding too little, emitting combinations
+    off the support (README, "Random joints")."""
     prior: Literal["learned", "uniform"] = "learned"
     """p(z | o) from a network (a conditional VAE, Sohn et al. 2015), or the paper's fixed uniform / N(0, I) p(z)."""
     beta: float = 0.1
@@ -68,7 +71,7 @@ class VariationalConfig(IndependentConfig):
             raise ValueError(f"prior must be 'learned' or 'uniform', got {self.prior!r}")
         if self.latent not in ("auto", "categorical", "gaussian"):
             raise ValueError(f"latent must be 'auto', 'categorical' or 'gaussian', got {self.latent!r}")
-        if self.estimator not in ("exact", "gumbel", "marginal"):
+        if self.estimator not in ("exact", "gumbel"):
             raise ValueError(f"estimator must be 'exact' or 'gumbel', got {self.estimator!r}")
         if self.latent_size < 1:
             raise ValueError(f"latent_size must be >= 1, got {self.latent_size}")
@@ -139,38 +142,35 @@ class VariationalHead(Head):
     def loss(self, features, actions, progress):
         cfg = self.config
         posterior = self._posterior(features, actions)
-        if self.latent == "categorical" and cfg.estimator == "marginal":
-            joint = F.log_softmax(self._prior(features), dim=-1) + self._log_likelihood_per_latent(features, actions)
-            nll = -torch.logsumexp(joint, dim=-1).mean()
-            true_posterior = F.softmax(joint.detach(), dim=-1)
-            fit = -(true_posterior * F.log_softmax(posterior, dim=-1)).sum(-1).mean()
-            return nll + fit, {"nll": nll.item(), "posterior_fit": fit.item()}
         if self.latent == "categorical" and cfg.estimator == "exact":
-            q = F.softmax(posterior, dim=-1)
-            nll = -(q * self._log_likelihood_per_latent(features, actions)).sum(-1).mean()
+            joint = F.log_softmax(self._prior(features), dim=-1) + self._log_likelihood_per_latent(features, actions)
+            nll = -torch.logsumexp(joint, dim=-1).mean()  # -log p(a|o), summed over z exactly
+            # q is fitted to the exact posterior; it does not shape the prior or decoder, whose gradients are exact.
+            posterior_fit = -(F.softmax(joint.detach(), dim=-1) * F.log_softmax(posterior, dim=-1)).sum(-1).mean()
+            return nll + posterior_fit, {"nll": nll.item(), "posterior_fit": posterior_fit.item()}
+        if self.latent == "categorical":
+            temperature = cfg.temperature_start * (cfg.temperature_end / cfg.temperature_start) ** progress
+            z = F.gumbel_softmax(posterior, tau=temperature, hard=True)
         else:
-            if self.latent == "categorical":
-                temperature = cfg.temperature_start * (cfg.temperature_end / cfg.temperature_start) ** progress
-                z = F.gumbel_softmax(posterior, tau=temperature, hard=True)
-            else:
-                mean, log_var = posterior.chunk(2, dim=-1)
-                z = mean + (0.5 * log_var).exp() * torch.randn_like(mean)
-            nll = -self.decoder.log_prob(self._decoder_input(features, z), actions).mean()
+            mean, log_var = posterior.chunk(2, dim=-1)
+            z = mean + (0.5 * log_var).exp() * torch.randn_like(mean)
+        nll = -self.decoder.log_prob(self._decoder_input(features, z), actions).mean()
         kl = self._kl(posterior, self._prior(features)).mean()
         weight = cfg.beta * min(1.0, progress / cfg.kl_warmup) if cfg.kl_warmup > 0 else cfg.beta
         return nll + weight * kl, {"nll": nll.item(), "kl": kl.item(), "kl_weight": weight}
 
     def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """The ELBO per row (with beta = 1): a lower bound on log p(a|o), exact in expectation for a categorical z."""
-        posterior = self._posterior(features, actions)
+        """log p(a|o) per row: exact for a categorical z (summed over it); for a Gaussian z the ELBO (beta = 1), a
+        lower bound, from 16 fixed posterior draws."""
         if self.latent == "categorical":
-            expected = (F.softmax(posterior, dim=-1) * self._log_likelihood_per_latent(features, actions)).sum(-1)
-        else:
-            mean, log_var = posterior.chunk(2, dim=-1)
-            noise = torch.randn(16, *mean.shape, generator=torch.Generator().manual_seed(0)).to(features.device)
-            expected = torch.stack(
-                [self.decoder.log_prob(self._decoder_input(features, mean + (0.5 * log_var).exp() * e), actions) for e in noise]
-            ).mean(0)
+            prior = F.log_softmax(self._prior(features), dim=-1)
+            return torch.logsumexp(prior + self._log_likelihood_per_latent(features, actions), dim=-1)
+        posterior = self._posterior(features, actions)
+        mean, log_var = posterior.chunk(2, dim=-1)
+        noise = torch.randn(16, *mean.shape, generator=torch.Generator().manual_seed(0)).to(features.device)
+        expected = torch.stack(
+            [self.decoder.log_prob(self._decoder_input(features, mean + (0.5 * log_var).exp() * e), actions) for e in noise]
+        ).mean(0)
         return expected - self._kl(posterior, self._prior(features))
 
     def sample(self, features, generator=None):

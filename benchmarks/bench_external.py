@@ -1,0 +1,107 @@
+"""Every head on third-party tasks with demonstrations nobody here tuned the heads for: Gymnasium-Robotics Fetch.
+
+    python benchmarks/bench_external.py                       # 2 tasks x 4 methods x 3 seeds x 50 episodes
+    python benchmarks/bench_external.py --seeds 1 --episodes 10 --methods deterministic,autoregressive
+
+Needs the `robotics` extra (gymnasium-robotics pins mujoco < 3.4: use its own virtual environment). Per task it
+records `--demos` demonstrations with the task's scripted demonstrator (`stochact.experts.fetch`), trains every
+method on them with the library's defaults, and evaluates each policy on held-out episode seeds. Prints one JSON line
+per (task, method, seed) cell, then one per (task, method) with the success pooled over seeds and its 95% Wilson
+interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+TASKS = ("gymnasium_robotics:FetchPickAndPlace-v4", "gymnasium_robotics:FetchPush-v4")
+METHODS = ("deterministic", "independent", "autoregressive", "variational")
+EVAL_SEED = 10_000
+"""Evaluation episodes use seeds from here on, never a demonstration's."""
+
+
+def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episodes: int) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    import stochact
+    from stochact.data.hdf5 import load_demonstrations
+    from stochact.evaluate import FidelityConfig, evaluate
+
+    demos, info = load_demonstrations(dataset)
+    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
+    start = time.perf_counter()
+    stochact.train(policy, demos, steps=steps, seed=seed, progress=False)
+    train_s = time.perf_counter() - start
+    result = evaluate(
+        policy, task, episodes=episodes, seed=EVAL_SEED + 1000 * seed, num_envs=1,
+        fidelity=FidelityConfig(episodes=1, samples=64, max_states=30),
+    )
+    fidelity = result.fidelity
+    return {
+        "task": task, "method": method, "seed": seed, "successes": result.successes, "episodes": episodes,
+        "success_rate": result.success_rate, "failures": result.failures, "train_s": round(train_s, 1),
+        "energy_distance": None if fidelity is None else round(fidelity.mean, 4),
+        "energy_distance_floor": None if fidelity is None else round(fidelity.floor, 4),
+        "off_support": None if fidelity is None else round(fidelity.off_support_rate, 4),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default=",".join(TASKS))
+    parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--demos", type=int, default=50)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
+    args = parser.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+    from stochact.data.collect import collect
+    from stochact.evaluate import wilson_interval
+
+    lines = []
+
+    def emit(record: dict) -> None:
+        print(json.dumps(record), flush=True)
+        lines.append(record)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        jobs = []
+        for task in args.tasks.split(","):
+            dataset = Path(tmp) / f"{task.split(':')[-1]}.hdf5"
+            summary = collect(task, args.demos, seed=0, out=dataset, progress=False)
+            emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
+                  "demonstrator_success": summary.successes / summary.episodes})
+            jobs += [(str(dataset), task, m, s, args.steps, args.episodes)
+                     for m in args.methods.split(",") for s in range(args.seeds)]
+        start = time.perf_counter()
+        with ProcessPoolExecutor(args.workers) as pool:
+            cells = [future.result() for future in [pool.submit(run_cell, *job) for job in jobs]]
+        for cell in cells:
+            emit(cell)
+    for task in args.tasks.split(","):
+        for method in args.methods.split(","):
+            mine = [c for c in cells if c["task"] == task and c["method"] == method]
+            wins, total = sum(c["successes"] for c in mine), sum(c["episodes"] for c in mine)
+            low, high = wilson_interval(wins, total)
+            emit({"task": task, "method": method, "success": round(wins / total, 3), "ci95": [round(low, 3), round(high, 3)],
+                  "per_seed": [c["success_rate"] for c in mine],
+                  "off_support": round(sum(c["off_support"] or 0 for c in mine) / len(mine), 4),
+                  "train_s": round(sum(c["train_s"] for c in mine) / len(mine), 1)})
+    emit({"wall_s": round(time.perf_counter() - start, 1)})
+    if args.out is not None:
+        args.out.write_text("".join(json.dumps(line) + "\n" for line in lines))
+
+
+if __name__ == "__main__":
+    main()
