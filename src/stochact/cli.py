@@ -176,6 +176,9 @@ def eval_command(
     video: Optional[Path] = typer.Option(None, help="Write a GIF or MP4 of two rollouts here."),
     num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel envs (default: one per CPU core)."),
     fidelity: bool = typer.Option(True, help="Compare with the demonstrator's action distribution."),
+    diagnose: bool = typer.Option(
+        True, help="Check mixture collapse and off-support actions on visited states against the training dataset."
+    ),
     success_key: Optional[str] = typer.Option(None, help=SUCCESS_KEY_HELP),
     success_reward: Optional[float] = typer.Option(None, help=SUCCESS_REWARD_HELP),
     max_steps: Optional[int] = typer.Option(
@@ -184,6 +187,7 @@ def eval_command(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary."""
+    from stochact.data.hdf5 import load_demonstrations
     from stochact.evaluate import FidelityConfig, evaluate
     from stochact.success import SuccessConfig
 
@@ -192,6 +196,13 @@ def eval_command(
         task = read_task(directory)
         policy = stochact.load_policy(directory)
         env_args = task["env_args"]
+        demonstrations = None
+        if diagnose:
+            dataset = Path(task.get("dataset", ""))
+            if dataset.is_file():
+                demonstrations = load_demonstrations(dataset, use_env=False)[0]
+            else:
+                typer.echo(f"note: training dataset {dataset} not found; no support diagnostics", err=True)
         result = evaluate(
             policy,
             env_args["env_name"],
@@ -203,6 +214,7 @@ def eval_command(
             success=success,
             max_steps=max_steps,
             fidelity=FidelityConfig() if fidelity else None,
+            demonstrations=demonstrations,
             progress=progress,
         )
         result.to_json(directory / EVAL_FILE)

@@ -24,7 +24,9 @@ import torch
 from gymnasium import spaces
 
 import stochact
+from stochact.analysis.diagnostics import DiagnosticsConfig, DiagnosticsResult, MixtureCollapse, diagnose
 from stochact.analysis.fidelity import continuous_off_support_rate, energy_distance, off_support_rate, total_variation
+from stochact.data.demonstrations import Demonstrations
 from stochact.data.collect import env_action, expert_seed, make_env
 from stochact.experts.base import Expert
 from stochact.rollout import EpisodeRecord, SamplingPolicy, run_episodes
@@ -122,6 +124,8 @@ class EvalResult:
     mode_entropy: float | None
     """H(mode) / log(len(MODES)) over successful episodes: 1 = modes used evenly, 0 = one mode; None if < 2 modes."""
     fidelity: FidelityResult | None
+    diagnostics: DiagnosticsResult | None = None
+    """Mixture collapse and off-support actions on visited states, when the demonstrations were given."""
     records: list[EpisodeRecord] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -142,6 +146,10 @@ class EvalResult:
         data = {**_ADDED_FIELDS, **{k: v for k, v in data.items() if k in names}}
         data["success_ci95"] = tuple(data["success_ci95"]) if data["success_ci95"] is not None else None
         data["fidelity"] = FidelityResult(**data["fidelity"]) if data.get("fidelity") else None
+        if data.get("diagnostics"):
+            diagnostics = dict(data["diagnostics"])
+            diagnostics["mixtures"] = [MixtureCollapse(**m) for m in diagnostics.get("mixtures", [])]
+            data["diagnostics"] = DiagnosticsResult(**diagnostics)
         data["records"] = [EpisodeRecord(**record) for record in data.get("records", [])]
         return cls(**data)
 
@@ -183,6 +191,10 @@ class EvalResult:
             f = self.fidelity
             off = f", off-support {f.off_support_rate:.1%}" if f.off_support_rate is not None else ""
             lines.append(f"{f.metric} to demonstrator {f.mean:.3f} (floor {f.floor:.3f}) over {f.states} states{off}")
+        if self.diagnostics is not None:
+            d = self.diagnostics
+            lines.append(f"off the demonstrated support: {d.off_support_rate:.1%} of sampled actions over {d.states} visited states")
+            lines += d.warnings
         return "\n".join(lines)
 
 
@@ -246,6 +258,8 @@ def evaluate(
     success: SuccessConfig = SuccessConfig(),
     max_steps: int | None = None,
     fidelity: FidelityConfig | None = FidelityConfig(),
+    demonstrations: Demonstrations | None = None,
+    diagnostics: DiagnosticsConfig | None = DiagnosticsConfig(),
     video_episodes: int = 2,
     expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
     progress: bool = False,
@@ -255,7 +269,9 @@ def evaluate(
     `num_envs` defaults to one env per CPU core (at most `episodes`); 1 runs in-process. `success` names
     the success signal where the env's is not a built-in convention. `max_steps` imposes a time limit
     (required for an env registered without one, which might otherwise never end an episode). Fidelity is
-    skipped when `fidelity` is None or `expert_fn` has no demonstrator for the task. `video` (.gif or
+    skipped when `fidelity` is None or `expert_fn` has no demonstrator for the task. Given the policy's
+    `demonstrations`, a `diagnostics` pass reports mixture collapse and the share of sampled actions off
+    the demonstrated support on the states the policy visits. `video` (.gif or
     .mp4) records the first `video_episodes` episodes of a separate single-env pass.
     """
     if episodes < 1:
@@ -297,6 +313,9 @@ def evaluate(
     fidelity_result = None
     if fidelity is not None:
         fidelity_result = measure_fidelity(policy, env_name, make_kwargs, seed, fidelity, expert_fn)
+    diagnostics_result = None
+    if diagnostics is not None and demonstrations is not None:
+        diagnostics_result = diagnose(policy, env_name, make_kwargs, demonstrations, seed, diagnostics)
     if video is not None:
         record_video(policy, env_name, make_kwargs, video, seed, video_episodes)
     return EvalResult(
@@ -326,6 +345,7 @@ def evaluate(
         modes={mode: modes.get(mode, 0) for mode in known_modes} | dict(modes),
         mode_entropy=mode_entropy([r.mode for r in successes], known_modes),
         fidelity=fidelity_result,
+        diagnostics=diagnostics_result,
         records=records,
     )
 

@@ -282,3 +282,12 @@ def test_a_foreign_file_trains(tmp_path):
     assert np.isfinite(history[-1]["loss"])
     sample = policy.sample({k: v[:2] for k, v in demos.observations.items()})
     assert sample.shape == (2, 7) and info.action_space.contains(sample[0])
+
+
+def test_nan_actions_are_refused_naming_the_episode(tmp_path):
+    path = tmp_path / "lift.hdf5"
+    _write_foreign_robomimic_file(path, np.random.default_rng(5))
+    with h5py.File(path, "r+") as file:
+        file["data/demo_1/actions"][3, 2] = np.nan
+    with pytest.raises(ValueError, match=r"demo_1/actions has a non-finite value \(nan\) at step 3, dimension 2"):
+        load_demonstrations(path)

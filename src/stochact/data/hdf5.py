@@ -387,6 +387,9 @@ def _read_demos(data: h5py.Group, names: list[str]):
         actions = demo["actions"][()]
         if actions.ndim == 1:
             actions = actions[:, None]
+        if np.issubdtype(actions.dtype, np.floating) and not np.isfinite(actions).all():
+            step, dim = np.argwhere(~np.isfinite(actions))[0]
+            raise ValueError(f"{name}/actions has a non-finite value ({actions[step, dim]}) at step {step}, dimension {dim}")
         length = len(actions)
         demo_keys = sorted(demo["obs"].keys())
         if keys is None:

@@ -86,8 +86,8 @@ class AutoregressiveHead(Head):
         inverse = torch.tensor([order.index(i) for i in range(num_dims)])
         self.register_buffer("inverse_order", None if identity else inverse, persistent=False)
 
-    def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        ordered = actions[:, list(self.order)]
+    def _teacher_forced(self, features: torch.Tensor, ordered: torch.Tensor) -> list[torch.Tensor]:
+        """Every dimension's distribution parameters given the earlier ones of `ordered` (generation order)."""
         # Teacher forcing: every dimension's first layer from the features and the expert's earlier dimensions.
         inputs = torch.cat([features, encode_actions(self.dims, ordered)], dim=1)  # (B, F + E)
         pre = torch.addmm(self.first_bias, inputs, self.first_weight * self.mask)  # (B, D * hidden)
@@ -96,9 +96,16 @@ class AutoregressiveHead(Head):
             h = torch.baddbmm(bias.unsqueeze(1), h, weight)  # (D, B, out)
             if i < len(self.weights) - 1:
                 h = F.relu(h)
-        return sum(
-            dim_log_prob(d, h[k, :, : self.sizes[k]], ordered[:, k], self.config.min_std) for k, d in enumerate(self.dims)
-        )
+        return [h[k, :, : self.sizes[k]] for k in range(len(self.dims))]
+
+    def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        ordered = actions[:, list(self.order)]
+        params = self._teacher_forced(features, ordered)
+        return sum(dim_log_prob(d, p, ordered[:, k], self.config.min_std) for k, (d, p) in enumerate(zip(self.dims, params)))
+
+    def mixture_parameters(self, features, actions, generator=None):
+        params = self._teacher_forced(features, actions[:, list(self.order)])
+        return {self.order[k]: p for k, (d, p) in enumerate(zip(self.dims, params)) if d.kind == "continuous"}
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
         weight, bias = self.weights[-1].data, self.biases[-1].data  # (D, in, out), (D, out)

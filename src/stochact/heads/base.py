@@ -71,6 +71,14 @@ class Head(nn.Module, abc.ABC):
         """log p(a | o) per row, (B,), where the head makes it tractable."""
         raise NotImplementedError(f"the {type(self).__name__} has no tractable log-likelihood")
 
+    def mixture_parameters(
+        self, features: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> dict[int, torch.Tensor]:
+        """{dimension: its Gaussian-mixture parameters (B, 3K) as [logits; means; log stds]} for the dimensions the
+        head models with a mixture, given `actions` where the parameters depend on other dimensions; {} for heads
+        without mixtures. For diagnosing collapse (`stochact.analysis.diagnostics`)."""
+        return {}
+
     def configure_optimizers(self, policy: "Policy", lr: float) -> dict[str, torch.optim.Optimizer]:
         """One Adam over the whole policy (the paper trains every network with Adam)."""
         return {"policy": torch.optim.Adam(policy.parameters(), lr=lr)}

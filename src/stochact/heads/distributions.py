@@ -173,6 +173,9 @@ class Factorized(nn.Module):
             for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x)))
         )
 
+    def mixture_parameters(self, x: torch.Tensor) -> dict[int, torch.Tensor]:
+        return {i: p for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x))) if d.kind == "continuous"}
+
     def initialize_from_data(self, actions: torch.Tensor) -> None:
         last = self.net[-1]
         start = 0

@@ -34,3 +34,6 @@ class IndependentHead(Head):
 
     def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.distribution.log_prob(features, actions)
+
+    def mixture_parameters(self, features, actions, generator=None):
+        return self.distribution.mixture_parameters(features)

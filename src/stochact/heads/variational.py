@@ -173,7 +173,14 @@ class VariationalHead(Head):
         ).mean(0)
         return expected - self._kl(posterior, self._prior(features))
 
+    def mixture_parameters(self, features, actions, generator=None):
+        return self.decoder.mixture_parameters(self._decoder_input(features, self._prior_latent(features, generator)))
+
     def sample(self, features, generator=None):
+        return self.decoder.sample(self._decoder_input(features, self._prior_latent(features, generator)), generator)
+
+    def _prior_latent(self, features: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        """z ~ p(z | o), one per row: a one-hot or a Gaussian vector."""
         size, batch = self.config.latent_size, len(features)
         prior = self._prior(features)
         if self.latent == "categorical":
@@ -182,4 +189,4 @@ class VariationalHead(Head):
         else:
             mean, log_var = prior.chunk(2, dim=-1)
             z = mean + (0.5 * log_var).exp() * normal((batch, size), generator, features.device)
-        return self.decoder.sample(self._decoder_input(features, z), generator)
+        return z
