@@ -23,12 +23,13 @@ import numpy as np
 
 from stochact.experts import make_expert
 from stochact.experts.base import independent_marginals
-from stochact.experts.fetch import PUSH_MODES, read_state
+from stochact.experts.fetch import block_frame, read_state, way_past
 
 DRAWS = 64
 """Joint draws per step from which the independent-marginal action is assembled."""
 DISTURBED = 0.02
-"""Block displacement (m) before the first push that counts as knocking the block on the way."""
+"""Block displacement (m) before the first push (or in the whole episode, with no push) that counts as
+knocking the block on the way."""
 
 
 def _first_key(action: np.ndarray) -> str | None:
@@ -37,23 +38,29 @@ def _first_key(action: np.ndarray) -> str | None:
 
 
 def run(task: str, episodes: int, controller: str) -> dict:
-    """Success, mode shares and mean steps to first success of `controller` over `episodes` seeds."""
+    """Success, mode shares and mean steps to first success of `controller` over `episodes` seeds.
+
+    Push's mode is the way the grip first got past the block (over it, or on its left or right) before
+    its first push, "none" if it never did; for the demonstrator `route_kept` is the share of episodes
+    whose way past is the route it drew."""
     env = gymnasium.make(f"gymnasium_robotics:{task}")
     expert = make_expert(env, seed=0)
     rng = np.random.default_rng(12345)
-    wins, modes, steps, disturbed = 0, Counter(), [], 0
+    wins, modes, steps, disturbed, kept = 0, Counter(), [], 0, 0
     for episode in range(episodes):
         env.reset(seed=episode)
         expert.reset()
         start = read_state(env.unwrapped).block[:2]
-        mode, pushed, first_success = None, False, None
+        mode, pushed, knocked, first_success = None, False, False, None
+        along = -np.inf  # where the grip was a step ago; nothing to cross at the first step
         for t in range(env.spec.max_episode_steps):
-            if task == "FetchPush-v4":
-                phase = expert.mode()
-                mode = mode or (phase if phase in PUSH_MODES else None)
-                if phase == "push" and not pushed:
-                    pushed = True
-                    disturbed += np.linalg.norm(read_state(env.unwrapped).block[:2] - start) > DISTURBED
+            if task == "FetchPush-v4" and not pushed:
+                s = read_state(env.unwrapped)
+                previous, along = along, block_frame(s).along
+                if mode is None and previous >= 0 > along:
+                    mode = way_past(s)
+                pushed = expert.phase() == "push"
+                knocked = np.linalg.norm(s.block[:2] - start) > DISTURBED
             if controller == "expert":
                 action = expert.act()
             else:
@@ -66,7 +73,9 @@ def run(task: str, episodes: int, controller: str) -> dict:
             if terminated or truncated:
                 break
         wins += bool(info["is_success"])
-        modes["direct" if mode is None else mode] += 1
+        disturbed += task == "FetchPush-v4" and knocked
+        modes["none" if mode is None else mode] += 1
+        kept += task == "FetchPush-v4" and mode == expert.mode
         if first_success is not None:
             steps.append(first_success)
     env.close()
@@ -74,11 +83,13 @@ def run(task: str, episodes: int, controller: str) -> dict:
         "figure": "success_rate", "task": task, "controller": controller, "episodes": episodes,
         "success": wins / episodes,
         "mode_shares": {k: v / episodes for k, v in sorted(modes.items())},
-        "mode_kind": "route round the block" if task == "FetchPush-v4" else "first key pressed",
+        "mode_kind": "way past the block" if task == "FetchPush-v4" else "first key pressed",
         "mean_steps_to_success": round(float(np.mean(steps)), 1) if steps else None,
     }
     if task == "FetchPush-v4":
         figure["block_disturbed_before_push"] = disturbed / episodes
+        if controller == "expert":
+            figure["route_kept"] = kept / episodes
     return figure
 
 

@@ -66,6 +66,19 @@ def test_require_success_skips_failed_demonstrations(tmp_path):
         collect(GRID, 5, out=tmp_path / "e.hdf5", expert_fn=clumsy, progress=False, require_success=True, max_attempts=5)
 
 
+class _DeclaringExpert(GridExpert):
+    """Names a mode of its own, which the env's reported mode overrides."""
+
+    mode = "declared"
+
+
+def test_the_env_s_mode_wins_over_the_demonstrator_s(tmp_path):
+    declaring = lambda env, seed: _DeclaringExpert(env, seed)  # noqa: E731
+    collect(GRID, 4, seed=0, out=tmp_path / "m.hdf5", expert_fn=declaring, progress=False)
+    _, info = load_demonstrations(tmp_path / "m.hdf5")
+    assert {e.mode for e in info.episodes} <= {"right", "up"}
+
+
 def test_collects_a_benchmark_task_with_its_registered_demonstrator(tmp_path):
     summary = collect("stochact/DriveStraight-v0", 2, seed=0, out=tmp_path / "car.hdf5", progress=False)
     demos, info = load_demonstrations(tmp_path / "car.hdf5")

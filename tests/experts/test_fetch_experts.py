@@ -1,5 +1,5 @@
-"""Fetch demonstrators (Gymnasium-Robotics): successful, multimodal, read-only, and their Push routes do
-not survive drawing the action dimensions independently."""
+"""Fetch demonstrators (Gymnasium-Robotics): successful, multimodal, read-only, and their Push routes (one
+per demonstration) do not survive drawing the action dimensions independently."""
 
 from __future__ import annotations
 
@@ -13,9 +13,11 @@ import pytest
 
 pytest.importorskip("gymnasium_robotics")
 
+from stochact.data.collect import collect, expert_seed
+from stochact.data.hdf5 import load_demonstrations
 from stochact.experts import make_expert
 from stochact.experts.base import independent_marginals
-from stochact.experts.fetch import PUSH_MODES, PickAndPlaceExpert, PushExpert, read_state
+from stochact.experts.fetch import PUSH_MODES, PickAndPlaceExpert, PushExpert, block_frame, read_state, way_past
 
 FETCH_EXPERTS = {"FetchPickAndPlace-v4": PickAndPlaceExpert, "FetchPush-v4": PushExpert}
 
@@ -28,18 +30,6 @@ def _make(task: str, seed: int = 0):
 def _sim_state(env) -> list[np.ndarray]:
     data = env.unwrapped.data
     return [np.array(x) for x in (data.qpos, data.qvel, data.mocap_pos, data.ctrl, [data.time])]
-
-
-def _at_decision(env, expert, seeds=range(10)):
-    """Run the Push demonstrator until it rests at the decision point."""
-    for seed in seeds:
-        env.reset(seed=seed)
-        expert.reset()
-        for _ in range(20):
-            if expert.mode() == "undecided":
-                return
-            env.step(expert.act())
-    raise AssertionError("the Push demonstrator never reached its decision point")
 
 
 @pytest.mark.parametrize("task, cls", FETCH_EXPERTS.items())
@@ -92,48 +82,125 @@ def test_keyboard_presses_one_key_at_a_time_in_every_order():
         env.step(draws[0])
 
 
-def test_push_takes_every_route():
+def _push_experts_by_route(env) -> dict[str, PushExpert]:
+    """One Push demonstrator per route, all bound to `env`: the first seeds whose episode draws it."""
+    experts = {}
+    for seed in range(50):
+        expert = PushExpert(env, seed=seed)
+        expert.reset()
+        experts.setdefault(expert.mode, expert)
+    assert set(experts) == set(PUSH_MODES)
+    return experts
+
+
+def _way_past_the_block(env, expert) -> str | None:
+    """Run `expert` until it lines up to push: how its grip got past the block (None: it never crossed
+    the block's centre line, having started beside or behind it)."""
+    along, way = -np.inf, None
+    for _ in range(env.spec.max_episode_steps):
+        s = read_state(env.unwrapped)
+        previous, along = along, block_frame(s).along
+        if way is None and previous >= 0 > along:
+            way = way_past(s)
+        if expert.phase() == "push":
+            break
+        env.step(expert.act())
+    return way
+
+
+def test_push_draws_a_route_per_episode_and_keeps_it():
     env, expert = _make("FetchPush-v4")
-    routes = set()
-    for seed in range(12):
+    drawn, passed = set(), 0
+    for seed in range(9):
         env.reset(seed=seed)
         expert.reset()
-        for _ in range(25):
-            if (phase := expert.mode()) in PUSH_MODES:
-                routes.add(phase)
-                break
-            env.step(expert.act())
-    assert routes == set(PUSH_MODES)
+        route = expert.mode
+        drawn.add(route)
+        way = _way_past_the_block(env, expert)
+        assert way in (route, None) and expert.mode == route
+        passed += way is not None
+    assert drawn == set(PUSH_MODES) and passed >= 6
 
 
-def _heading_down_through_block(draws: np.ndarray, env) -> np.ndarray:
-    """Rows that come down (z < -0.5) while heading within 30 degrees of straight over the block."""
-    s = read_state(env.unwrapped)
-    to_block = (s.block - s.grip)[:2]
-    cosine = draws[:, :2] @ to_block / (np.linalg.norm(draws[:, :2], axis=1) * np.linalg.norm(to_block) + 1e-12)
-    return (draws[:, 2] < -0.5) & (cosine > np.cos(np.deg2rad(30)))
+def test_push_routes_disagree_at_every_step_of_the_approach():
+    """While the block is in the way, demonstrators on different routes act differently at every step,
+    "over" and going round in two dimensions (climb or straight on; hold push height, swerve) almost
+    always; the few exceptions are first steps that head the same way, "over" climbing."""
+    env, _ = _make("FetchPush-v4")
+    experts = _push_experts_by_route(env)
+    steps = two_apart = 0
+    for route, driver in experts.items():
+        for seed in (0, 2, 3):  # the block straight ahead of the grip at the start
+            env.reset(seed=seed)
+            for _ in range(env.spec.max_episode_steps):
+                if block_frame(read_state(env.unwrapped)).along <= 0 or driver.phase() == "push":
+                    break
+                actions = {name: expert.act() for name, expert in experts.items()}
+                apart = {
+                    (a, b): np.count_nonzero(np.abs(actions[a][:3] - actions[b][:3]) > 0.3)
+                    for a, b in [("over", "left"), ("over", "right"), ("left", "right")]
+                }
+                assert min(apart.values()) >= 1, (route, seed, actions)
+                steps += 1
+                two_apart += apart["over", "left"] >= 2 and apart["over", "right"] >= 2
+                env.step(actions[route])
+    assert steps > 20 and two_apart >= 0.9 * steps
 
 
-def test_push_marginals_come_down_onto_the_block():
-    """At the decision point the routes differ in xy and z together: the demonstrator never comes down
-    while heading over the block, the independent marginals often do, and doing so shoves the block."""
+def test_push_sample_draws_a_fresh_route_per_row():
     env, expert = _make("FetchPush-v4")
-    _at_decision(env, expert)
-    draws = expert.sample(400)
-    rng = np.random.default_rng(0)
-    mixed = np.array([independent_marginals(draws, rng) for _ in range(400)])
-    assert _heading_down_through_block(draws, env).mean() == 0
-    assert _heading_down_through_block(mixed, env).mean() > 0.1
+    env.reset(seed=0)  # the block straight ahead of the grip
+    before = expert.mode
+    draws = expert.sample(300)
+    s = read_state(env.unwrapped)
+    frame = block_frame(s)
+    # "over" climbs from the start; going round holds push height and swerves off the straight line to
+    # the spot behind the block, to the block's left (+v) or right.
+    straight = s.block[:2] - PushExpert.BEHIND * frame.u - s.grip[:2]
+    normal = np.array([-straight[1], straight[0]]) * np.sign(frame.v @ [-straight[1], straight[0]])
+    swerve = draws[:, :2] @ normal / np.linalg.norm(straight)
+    climbing = draws[:, 2] > 0.5
+    shares = [climbing.mean(), (~climbing & (swerve > 0.2)).mean(), (~climbing & (swerve < -0.2)).mean()]
+    np.testing.assert_allclose(shares, PushExpert.ROUTE_PROBABILITIES, atol=0.08)
+    assert expert.mode == before  # the episode's own route is untouched
 
-    over = draws[np.abs(draws[:, 2]) < 0.3][0]
-    down = draws[draws[:, 2] < -0.5][0]
-    displacement = {}
-    for name, action in {"over": over, "mixed": np.r_[over[:2], down[2:]]}.items():
-        replay_env, replay = _make("FetchPush-v4")  # the same seeds reach the same decision state
-        _at_decision(replay_env, replay)
-        start = read_state(replay_env.unwrapped).block.copy()
-        for _ in range(2):
-            replay_env.step(action)
-        displacement[name] = np.linalg.norm(read_state(replay_env.unwrapped).block - start)
-    assert displacement["over"] < 0.003
-    assert displacement["mixed"] > 0.01
+
+def _run_push(env, expert, seed: int, marginals: bool, rng) -> tuple[bool, float]:
+    """(success, how far (m) the block moved before the first push) of one episode."""
+    env.reset(seed=seed)
+    expert.reset()
+    start = read_state(env.unwrapped).block[:2]
+    moved = None
+    while True:
+        if moved is None and expert.phase() == "push":
+            moved = float(np.linalg.norm(read_state(env.unwrapped).block[:2] - start))
+        action = independent_marginals(expert.sample(64), rng) if marginals else expert.act()
+        _, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            moved = float(np.linalg.norm(read_state(env.unwrapped).block[:2] - start)) if moved is None else moved
+            return bool(info["is_success"]), moved
+
+
+def test_push_marginals_shove_the_block_and_fail():
+    """Drawn dimension by dimension, the routes' mixture holds the fingers at the block's height while
+    heading at it: the block is shoved before any push, and the task fails far more often."""
+    env, expert = _make("FetchPush-v4")
+    rng = np.random.default_rng(0)
+    seeds = range(200, 208)
+    expert_runs = [_run_push(env, expert, seed, False, rng) for seed in seeds]
+    marginal_runs = [_run_push(env, expert, seed, True, rng) for seed in seeds]
+    expert_wins, marginal_wins = (sum(won for won, _ in runs) for runs in (expert_runs, marginal_runs))
+    assert expert_wins >= 7 and max(moved for _, moved in expert_runs) < 0.02
+    assert sum(moved > 0.02 for _, moved in marginal_runs) >= 3
+    assert marginal_wins <= expert_wins - 2
+
+
+def test_collect_stores_each_push_demonstration_s_route_as_its_mode(tmp_path):
+    """Fetch's info names no mode, so `collect` stores the route the demonstrator drew."""
+    collect("gymnasium_robotics:FetchPush-v4", 3, seed=0, out=tmp_path / "push.hdf5", progress=False)
+    _, info = load_demonstrations(tmp_path / "push.hdf5")
+    env, _ = _make("FetchPush-v4")
+    for episode in info.episodes:
+        expert = PushExpert(env, seed=expert_seed(episode.seed))
+        expert.reset()
+        assert episode.mode == expert.mode

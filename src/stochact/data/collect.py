@@ -133,7 +133,9 @@ def run_expert_episode(
     episode_seed: int,
     expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
 ):
-    """One demonstrator episode: (observations before each action, actions (T, D), rewards (T,), final info)."""
+    """One demonstrator episode: (observations before each action, actions (T, D), rewards (T,), final info).
+
+    The info's "mode" is the env's, or else the mode the demonstrator chose (`Expert.mode`)."""
     obs, info = env.reset(seed=episode_seed)
     expert = expert_fn(env, expert_seed(episode_seed))
     expert.reset()
@@ -146,4 +148,6 @@ def run_expert_episode(
         obs, reward, terminated, truncated, info = env.step(env_action(action, env.action_space))
         rewards.append(float(reward))
         if terminated or truncated:
+            if info.get("mode") is None and expert.mode is not None:  # an env that cannot tell the mode
+                info = {**info, "mode": expert.mode}
             return observations, np.stack(actions).reshape(len(actions), -1), np.asarray(rewards), info

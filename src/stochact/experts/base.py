@@ -4,7 +4,8 @@ A demonstrator reads the simulator state of the env it is bound to (never only t
 demonstrators are Markov in that state: the next action is a function of the state and fresh randomness, which
 makes `action_distribution()` exact and lets evaluation ask what the expert would do in states a learned policy
 visits. The car demonstrators also keep a per-episode style (speed, how eagerly they correct), like the different
-people who drove the real car; their `sample(n)` draws a fresh style per row, i.e. the spread across demonstrations.
+people who drove the real car, and the Fetch Push demonstrator keeps a per-episode route (its `mode`); their
+`sample(n)` draws a fresh style per row, i.e. the spread across demonstrations.
 """
 
 from __future__ import annotations
@@ -24,6 +25,12 @@ class Expert(abc.ABC):
 
     def reset(self) -> None:
         """Called after `env.reset()`; forget anything tied to the previous episode."""
+
+    @property
+    def mode(self) -> str | None:
+        """The mode this demonstration committed to in `reset()`, for a demonstrator that picks one per
+        episode; None where the env's info reports the mode (or there is none)."""
+        return None
 
     def act(self) -> np.ndarray:
         """The demonstrator's next action in the env's current state."""

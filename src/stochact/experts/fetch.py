@@ -1,8 +1,10 @@
 """Demonstrators for two Gymnasium-Robotics tasks nobody here wrote: FetchPickAndPlace and FetchPush.
 
 Both read the simulator (grip site, block, goal, finger joints, grip velocity) through the env's own
-`_utils`, never only the observation, and both are Markov in that state: `sample(n)` is n independent
-draws of the next action given the state now, and reads the simulator without changing it.
+`_utils`, never only the observation, and `sample(n)` reads it without changing it. PickAndPlace is
+Markov in that state: `sample(n)` is n independent draws of the next action given the state now. Push
+also keeps a per-episode route, as the car demonstrators keep a style: `sample(n)` draws a fresh
+demonstrator (route) per row, the spread across demonstrations.
 
 The Fetch action is a mocap step: xyz in [-1, 1] moves the target by up to 5 cm (the grip follows
 about 3.2 cm a step at full deflection), the fourth entry opens (> 0) or closes the fingers.
@@ -127,11 +129,11 @@ class PickAndPlaceExpert(Expert):
 
 
 PUSH_MODES = ("over", "left", "right")
-"""The routes to the block's far side when the straight line there runs through the block."""
+"""The routes to the block's far side: above it, or round it at push height on its left or its right."""
 
 
 @dataclass(frozen=True)
-class _BlockFrame:
+class BlockFrame:
     """The grip in the frame of the push: u from the block towards the goal, v to its left."""
 
     rest: np.ndarray
@@ -144,8 +146,6 @@ class _BlockFrame:
     """Grip position along v (m)."""
     to_goal: float
     """Resting place to goal, in the table plane (m)."""
-    tangential_speed: float
-    """The grip's speed round the block's centre (m/s), > 0 anticlockwise (towards +v from ahead)."""
 
 
 GLIDE_TIME = 0.045
@@ -153,15 +153,15 @@ GLIDE_TIME = 0.045
 2.5 cm from 0.6 m/s on the Fetch table)."""
 
 
-def _block_frame(s: FetchState) -> _BlockFrame:
+def block_frame(s: FetchState) -> BlockFrame:
+    """The grip relative to the block and the way it must be pushed, in state `s`."""
     rest = s.block[:2] + GLIDE_TIME * s.block_velocity[:2]
     to_goal = s.goal[:2] - rest
     distance = float(np.linalg.norm(to_goal))
     u = to_goal / distance if distance > 1e-9 else np.array([1.0, 0.0])
     v = np.array([-u[1], u[0]])
     r = s.grip[:2] - s.block[:2]
-    tangential = float((r[0] * s.grip_velocity[1] - r[1] * s.grip_velocity[0]) / max(np.linalg.norm(r), 1e-9))
-    return _BlockFrame(rest, u, v, float(r @ u), float(r @ v), distance, tangential)
+    return BlockFrame(rest, u, v, float(r @ u), float(r @ v), distance)
 
 
 def _segment_distance(start: np.ndarray, end: np.ndarray, point: np.ndarray) -> float:
@@ -174,24 +174,23 @@ def _segment_distance(start: np.ndarray, end: np.ndarray, point: np.ndarray) -> 
 class PushExpert(Expert):
     """A person on a joystick: smooth proportional moves that saturate, along curved paths.
 
-    It lines the closed fingers up behind the block (on the far side from the goal) and pushes it
-    to the goal. When the straight line there at push height runs through the block, it rises to
-    travel height, closes in to a decision point 6 cm from the block's centre and takes one of three
-    routes (`PUSH_MODES`): "over" (straight on above the block, then down behind it) or
-    "left"/"right" (down in front of it and round it on that side at push height, following a
-    point ahead on a circle round the block).
+    It lines the closed fingers up behind the block (on the far side from the goal) and pushes it to
+    the goal. Each demonstration picks its way there once, in `reset()`, and keeps it (`mode`), as
+    each operator has a habit (`ROUTE_PROBABILITIES`): "over" climbs to travel height, goes straight
+    across above the block and comes down only once above the spot behind it; "left"/"right" stay at
+    push height and pass the block wide on that side, following a point ahead on a circle round it.
 
-    The choice is read back from the state: past the decision point at travel height is "over";
-    coming down in front, beside the block or moving round it is that side. Only a grip resting at
-    travel height at the decision point is undecided, and there it draws a route: "over" with
-    `P_OVER`, else the nearer side more often. The routes differ in x, y and z at once: drawn
-    dimension by dimension, the straight-on xy of "over" comes with the coming-down z of going
-    round, and the fingers land on the block's edge and shove it.
+    The routes disagree at every step of the approach: "over" climbs and heads straight at the block
+    while going round holds push height and swerves. `sample(n)` draws a fresh demonstrator per row,
+    the spread across demonstrations, so it is a three-way mixture wherever the block is in the way;
+    drawn dimension by dimension it holds the fingers at the block's height while heading at it, and
+    they shove the block away from the goal, again on every try, as the grip stays on the goal side.
 
-    Each draw has its own gain, largest deflection and jitter, as different people on the joystick would.
+    Each demonstrator also has its own gain and largest deflection; the stick jitter is fresh each step.
     """
 
-    P_OVER = 0.5
+    ROUTE_PROBABILITIES = (0.25, 0.375, 0.375)
+    """P(over, left, right): how often a demonstration takes each of `PUSH_MODES`."""
     PUSH_Z = 0.42
     """Grip height (m) for pushing: fingertips 2 mm above the table, pads against the block's lower half."""
     TRAVEL_Z = 0.49
@@ -199,28 +198,21 @@ class PushExpert(Expert):
     CLEAR_Z = 0.475
     """Grip height (m) above which the fingertips clear the block's top."""
     LIFTED = 0.012
-    """Above PUSH_Z + LIFTED (m) the grip has left push height; within LIFTED of TRAVEL_Z it is at travel height."""
+    """Above PUSH_Z + LIFTED (m) the grip has left push height."""
+    CLIMB_SPEED = 0.15
+    """Vertical speed (m/s) from which the grip counts as rising."""
     KEEP_OUT = 0.055
     """The fingers' centre stays this far (m, in the table plane) from the block's centre when passing
     at push height: the block's half-diagonal 3.5 cm, the fingers' half-width 1.6 cm, 0.4 cm to spare."""
-    ROUND_RADIUS = 0.07
-    """Radius (m) of the circle the grip follows round the block."""
-    ROUND_LEAD = np.deg2rad(50.0)
-    """How far ahead on that circle (rad) the grip aims: the carrot that makes the path curve."""
-    SIDE = 0.045
-    """|across| (m) from which a grip near the block (closer than BESIDE) is beside it, on that side's route."""
-    BESIDE = 0.09
-    """Grip distance from the block's centre (m) within which its position tells the side it is passing."""
-    ROUND_SPEED = 0.1
-    """Speed round the block (m/s) from which the grip is on that side's route."""
-    CLIMB_SPEED = 0.15
-    """Vertical speed (m/s) from which the grip counts as rising or coming down."""
-    DECIDE = 0.06
-    """Distance (m) from the block's centre, at travel height, where the grip chooses its route."""
-    DECIDE_WINDOW = 0.01
-    """Half-width (m) of the band round DECIDE in which the choice is still open."""
+    ROUND_RADIUS = 0.1
+    """Radius (m) of the circle the grip follows round the block: wide, 4.5 cm outside KEEP_OUT."""
+    ROUND_LEAD = np.deg2rad(70.0)
+    """How far ahead on that circle (rad) the grip aims: the carrot that makes the path curve (its
+    chord passes 8 cm from the block's centre)."""
     BEHIND = 0.065
     """Where (m behind the block's centre) the grip lines up before pushing."""
+    DOCKED = 0.02
+    """Distance (m, in the table plane) from the spot behind the block within which "over" comes down."""
     CONTACT = 0.04
     """Grip distance (m) behind the block's centre when pushing: pads on the block's face."""
     ALIGNED = 0.025
@@ -233,76 +225,69 @@ class PushExpert(Expert):
     GAIN = 25.0
     """Stick deflection per metre of error (full deflection from 4 cm)."""
     GAIN_SPREAD = 0.25
-    """Each draw's gain is GAIN times U(1 - spread, 1 + spread)."""
+    """Each demonstrator's gain is GAIN times U(1 - spread, 1 + spread)."""
     MAX_DEFLECTION = (0.8, 1.0)
-    """Each draw's largest deflection in the table plane, uniform."""
+    """Each demonstrator's largest deflection in the table plane, uniform."""
     JITTER = 0.03
     """Std of the independent per-axis stick noise."""
 
+    def __init__(self, env: gymnasium.Env, seed: int | None = None):
+        super().__init__(env, seed)
+        self._episode = self._draw_demonstrators(1)
+
+    @property
     def mode(self) -> str:
-        """The current state's phase: "push", "hold", "direct" (lining up, way clear), "rise" (to the
-        decision point), a route of `PUSH_MODES`, or "undecided"."""
+        """This episode's route, one of `PUSH_MODES`."""
+        return PUSH_MODES[self._episode[0][0]]
+
+    def phase(self) -> str:
+        """What the current state calls for: "push", "hold" (the block is at the goal) or "approach"."""
         s = read_state(self.env)
-        return self._phase(s, _block_frame(s))
+        return self._phase(s, block_frame(s))
+
+    def reset(self) -> None:
+        self._episode = self._draw_demonstrators(1)
+
+    def act(self) -> np.ndarray:
+        return self._drive(*self._episode)[0]
 
     def sample(self, n: int) -> np.ndarray:
         _check_count(n)
-        s = read_state(self.env)
-        frame = _block_frame(s)
-        phase = self._phase(s, frame)
-        if phase == "undecided":
-            routes = self.np_random.choice(len(PUSH_MODES), size=n, p=self._route_probabilities(frame))
-            commands = [self._command(s, frame, route) for route in PUSH_MODES]
-            xy, z, scale = (np.array([c[k] for c in commands])[routes] for k in range(3))
-        else:
-            xy, z, scale = (np.broadcast_to(c, (n,) + np.shape(c)) for c in self._command(s, frame, phase))
-        return self._deflect(xy, z, scale)
+        return self._drive(*self._draw_demonstrators(n))
 
-    def _phase(self, s: FetchState, f: _BlockFrame) -> str:
+    def _draw_demonstrators(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(route index into PUSH_MODES, gain, largest deflection), each (n,)."""
+        routes = self.np_random.choice(len(PUSH_MODES), size=n, p=self.ROUTE_PROBABILITIES)
+        gain = self.GAIN * self.np_random.uniform(1 - self.GAIN_SPREAD, 1 + self.GAIN_SPREAD, size=n)
+        cap = self.np_random.uniform(*self.MAX_DEFLECTION, size=n)
+        return routes, gain, cap
+
+    def _drive(self, routes: np.ndarray, gain: np.ndarray, cap: np.ndarray) -> np.ndarray:
+        """Stick deflections (n, 4) of n demonstrators in the current state."""
+        s = read_state(self.env)
+        f = block_frame(s)
+        phase = self._phase(s, f)
+        commands = [self._command(s, f, phase, route) for route in PUSH_MODES]
+        xy, z, scale = (np.array([c[k] for c in commands])[routes] for k in range(3))
+        return self._deflect(xy, z, scale, gain, cap)
+
+    def _phase(self, s: FetchState, f: BlockFrame) -> str:
         if f.to_goal < self.DONE:
             return "hold"
-        z, rising = s.grip[2], s.grip_velocity[2]
-        distance = float(np.hypot(f.along, f.across))
-        blocked = self._blocked(s, f)
-        if z < self.PUSH_Z + self.LIFTED and rising < self.CLIMB_SPEED:  # at push height
-            if -self.BEHIND - 0.02 < f.along < -0.02 and abs(f.across) < self.ALIGNED:
-                return "push"
-            if not blocked:
-                return "direct"
-            return self._side(f, distance) or "rise"
-        if not blocked and distance >= self.KEEP_OUT:
-            return "over"  # the way at push height is clear (behind the block): come down
-        if rising < -self.CLIMB_SPEED:  # coming down in front of the block: going round
-            return self._side(f, distance) or ("left" if f.across > 0 else "right")
-        if distance < self.DECIDE - self.DECIDE_WINDOW:
-            return "over"  # past the decision point at travel height
-        if distance <= self.DECIDE + self.DECIDE_WINDOW and z >= self.TRAVEL_Z - self.LIFTED:
-            return "undecided"
-        return "rise"
+        at_push_height = s.grip[2] < self.PUSH_Z + self.LIFTED and s.grip_velocity[2] < self.CLIMB_SPEED
+        lined_up = -self.BEHIND - 0.02 < f.along < -0.02 and abs(f.across) < self.ALIGNED
+        return "push" if at_push_height and lined_up else "approach"
 
-    def _side(self, f: _BlockFrame, distance: float) -> str | None:
-        """The side a grip is passing the block on, if its position or motion tells."""
-        if abs(f.across) >= self.SIDE and distance < self.BESIDE:
-            return "left" if f.across > 0 else "right"
-        if abs(f.tangential_speed) >= self.ROUND_SPEED:
-            return "left" if f.tangential_speed > 0 else "right"
-        return None
-
-    def _route_probabilities(self, f: _BlockFrame) -> np.ndarray:
-        """P(over, left, right) at an undecided state: the nearer side is the likelier way round."""
-        p_left = float(np.clip(0.5 + f.across / (4 * self.SIDE), 0.0, 1.0))
-        return np.array([self.P_OVER, (1 - self.P_OVER) * p_left, (1 - self.P_OVER) * (1 - p_left)])
-
-    def _behind(self, s: FetchState, f: _BlockFrame) -> np.ndarray:
+    def _behind(self, s: FetchState, f: BlockFrame) -> np.ndarray:
         return s.block[:2] - self.BEHIND * f.u
 
-    def _blocked(self, s: FetchState, f: _BlockFrame) -> bool:
+    def _blocked(self, s: FetchState, f: BlockFrame) -> bool:
         """Whether the straight line at push height to the spot behind the block runs into the block."""
         closest = _segment_distance(s.grip[:2], self._behind(s, f), s.block[:2])
         return closest < min(self.KEEP_OUT, np.hypot(f.along, f.across) - 1e-4)
 
-    def _command(self, s: FetchState, f: _BlockFrame, phase: str) -> tuple[np.ndarray, float, float]:
-        """(xy error (2,) m, z error m, xy scale in [0, 1]) that the stick follows in `phase`."""
+    def _command(self, s: FetchState, f: BlockFrame, phase: str, route: str) -> tuple[np.ndarray, float, float]:
+        """(xy error (2,) m, z error m, xy scale in [0, 1]) that the stick follows in `phase` on `route`."""
         to_push_height = self.PUSH_Z - s.grip[2]
         if phase == "hold":
             return np.zeros(2), to_push_height, 1.0
@@ -312,32 +297,29 @@ class PushExpert(Expert):
             forward = self.PUSH_GAIN * f.to_goal - self.CONTACT - f.along
             return forward * f.u - 2.0 * f.across * f.v, to_push_height, 1.0
         to_behind = self._behind(s, f) - s.grip[:2]
-        if phase == "direct":
-            return to_behind, to_push_height, 1.0
         distance = float(np.hypot(f.along, f.across))
-        if phase == "rise":  # up to travel height, towards the decision point on the line to the grip
-            radial = np.array([f.along, f.across]) / max(distance, 1e-9)
-            decide = s.block[:2] + self.DECIDE * (radial[0] * f.u + radial[1] * f.v)
-            return decide - s.grip[:2], self.TRAVEL_Z - s.grip[2], 1.0
-        if phase == "over":
-            blocked = distance < self.KEEP_OUT or self._blocked(s, f)
-            if not blocked:
-                return to_behind, to_push_height, 1.0  # past the block: come down behind it
+        if route == "over":
+            if np.linalg.norm(to_behind) < self.DOCKED:
+                return to_behind, to_push_height, 1.0
             # Close in on the block no faster than the fingertips rise above its top.
             headroom = self.CLEAR_Z - s.grip[2]
-            scale = 1.0 if headroom <= 0 else float(np.clip((distance - self.CONTACT) / headroom, 0.0, 1.0))
+            scale = 1.0
+            if headroom > 0 and (distance < self.KEEP_OUT or self._blocked(s, f)):
+                scale = float(np.clip((distance - self.CONTACT) / headroom, 0.0, 1.0))
             return to_behind, self.TRAVEL_Z - s.grip[2], scale
-        side = 1.0 if phase == "left" else -1.0
+        if not self._blocked(s, f):
+            return to_behind, to_push_height, 1.0
+        side = 1.0 if route == "left" else -1.0
         aim = np.arctan2(f.across, f.along) + side * self.ROUND_LEAD
         carrot = s.block[:2] + self.ROUND_RADIUS * (np.cos(aim) * f.u + np.sin(aim) * f.v)
         return carrot - s.grip[:2], to_push_height, 1.0
 
-    def _deflect(self, xy: np.ndarray, z: np.ndarray, scale: np.ndarray) -> np.ndarray:
-        """Per-draw stick deflections (n, 4) from errors xy (n, 2), z (n,) and xy scales (n,)."""
+    def _deflect(
+        self, xy: np.ndarray, z: np.ndarray, scale: np.ndarray, gain: np.ndarray, cap: np.ndarray
+    ) -> np.ndarray:
+        """Deflections (n, 4) from errors xy (n, 2), z (n,), xy scales (n,), gains (n,) and caps (n,)."""
         n = len(xy)
-        gain = self.GAIN * self.np_random.uniform(1 - self.GAIN_SPREAD, 1 + self.GAIN_SPREAD, size=n)
         planar = gain[:, None] * xy
-        cap = self.np_random.uniform(*self.MAX_DEFLECTION, size=n)
         norm = np.linalg.norm(planar, axis=1)
         planar *= (np.minimum(norm, cap) / np.maximum(norm, 1e-12) * scale)[:, None]
         actions = np.zeros((n, 4))
@@ -345,3 +327,11 @@ class PushExpert(Expert):
         actions[:, 2] = np.clip(gain * z, -1.0, 1.0)
         actions[:, :3] += self.np_random.normal(0.0, self.JITTER, size=(n, 3))
         return np.clip(actions, -1.0, 1.0).astype(self.env.action_space.dtype)
+
+
+def way_past(s: FetchState) -> str:
+    """The route (of `PUSH_MODES`) by which a grip level with the block's centre is getting past it:
+    "over" if its fingertips clear the block's top, else the side it is on."""
+    if s.grip[2] > PushExpert.CLEAR_Z:
+        return "over"
+    return "left" if block_frame(s).across > 0 else "right"
