@@ -180,17 +180,20 @@ class PushExpert(Expert):
     across above the block and comes down only once above the spot behind it; "left"/"right" stay at
     push height and pass the block wide on that side, following a point ahead on a circle round it.
 
-    The routes disagree at every step of the approach: "over" climbs and heads straight at the block
-    while going round holds push height and swerves. `sample(n)` draws a fresh demonstrator per row,
-    the spread across demonstrations, so it is a three-way mixture wherever the block is in the way;
-    drawn dimension by dimension it holds the fingers at the block's height while heading at it, and
-    they shove the block away from the goal, again on every try, as the grip stays on the goal side.
+    While the block is in the way the routes disagree at every step: "over" climbs and heads straight
+    at the block while going round holds push height and swerves (once the way at push height is
+    clear both sides go straight to the spot behind it, and "over", still high, differs in z). Only
+    the last steps onto that spot and the push itself are shared. `sample(n)` draws a fresh
+    demonstrator per row, the spread across demonstrations, so it is a three-way mixture; drawn
+    dimension by dimension it holds the fingers at the block's height while heading at it, and they
+    shove the block away from the goal, again on every try, as the grip stays on the goal side.
 
     Each demonstrator also has its own gain and largest deflection; the stick jitter is fresh each step.
     """
 
     ROUTE_PROBABILITIES = (0.25, 0.375, 0.375)
-    """P(over, left, right): how often a demonstration takes each of `PUSH_MODES`."""
+    """P(over, left, right): how often a demonstration takes each of `PUSH_MODES`. With a quarter going
+    over, the routes' mixed z holds the grip about 1.3 cm above push height: fingers level with the block."""
     PUSH_Z = 0.42
     """Grip height (m) for pushing: fingertips 2 mm above the table, pads against the block's lower half."""
     TRAVEL_Z = 0.49
