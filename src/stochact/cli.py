@@ -4,6 +4,10 @@
     stochact train runs/pushpen.hdf5 --method autoregressive --out runs/pushpen-ar
     stochact eval runs/pushpen-ar --episodes 50
     stochact analyze runs/pushpen.hdf5 --out runs/pushpen-analysis
+    stochact export runs/pushpen.hdf5 --format lerobot --out runs/pushpen-lerobot
+
+A dataset is a robomimic-layout HDF5 file, a LeRobot v3.0 folder or a Minari dataset folder
+(`stochact.data.formats`).
 
 User errors (unknown task or method, missing or corrupt dataset, checkpoint that does not fit the task,
 unwritable output) end in one line `error: ...` on stderr and exit status 1, never a traceback; anything
@@ -42,6 +46,9 @@ SUCCESS_KEY_HELP = (
     "env.is_success()['task'] (its final step's value counts)."
 )
 SUCCESS_REWARD_HELP = "Count an episode as successful once a step's reward reaches this (instead of an info key)."
+DATASET_HELP = "Dataset: robomimic-layout HDF5 file, LeRobot v3.0 folder or Minari dataset folder."
+ANALYZE_MAX_SIDE = 64
+"""`analyze` decodes LeRobot video at most this large: its features are 8x8 block averages anyway."""
 
 _USER_ERRORS = (ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
 
@@ -117,27 +124,32 @@ def collect(
 
 @app.command()
 def train(
-    dataset: Path = typer.Argument(..., help="Dataset file (robomimic-layout HDF5)."),
+    dataset: Path = typer.Argument(..., help=DATASET_HELP),
     method: str = typer.Option(..., "--method", "-m", help="One of: " + ", ".join(stochact.methods())),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the checkpoint, metrics and task."),
     steps: int = typer.Option(2000, min=1, help="Gradient steps."),
     seed: int = typer.Option(0, help="Seeds the weights and the batches."),
     batch_size: int = typer.Option(64, min=1),
     lr: float = typer.Option(1e-3, min=0.0),
+    tensorboard: Optional[Path] = typer.Option(None, help="Also log the training metrics for TensorBoard to this folder."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train one method on a dataset; writes the checkpoint, metrics.jsonl and task.json to --out."""
-    from stochact.data.hdf5 import load_demonstrations
+    from stochact.data.formats import load_dataset
 
     with _one_line_errors():
         if method not in stochact.methods():
             raise ValueError(f"unknown method {method!r}; known methods: {', '.join(stochact.methods())}")
         _writable_dir(out)
-        demos, info = load_demonstrations(dataset)
+        if tensorboard is not None:
+            _writable_dir(tensorboard)
+            if importlib.util.find_spec("tensorboard") is None:
+                raise ValueError("--tensorboard needs the tensorboard package: pip install 'stochact[formats]'")
+        demos, info = load_dataset(dataset)
         policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
         history = stochact.train(
             policy, demos, steps=steps, batch_size=batch_size, seed=seed, lr=lr, log_path=out / METRICS_FILE,
-            progress=progress,
+            progress=progress, tensorboard_dir=tensorboard,
         )
         policy.save(out)
         task = {
@@ -154,16 +166,15 @@ def train(
 
 
 def read_task(directory: Path) -> dict[str, Any]:
-    """The env_args `train` recorded beside a checkpoint."""
+    """The env_args `train` recorded beside a checkpoint (env_name None: the dataset named no env)."""
     path = directory / TASK_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing; train the checkpoint with `stochact train` (it records the task)")
     try:
         task = json.loads(path.read_text())
-        env_args = task["env_args"]
-        if not env_args.get("env_name"):
-            raise KeyError("env_name")
-    except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as err:
+        if not isinstance(task["env_args"], dict):
+            raise TypeError("env_args is not an object")
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise ValueError(f"{path} is damaged ({err}); retrain or fix its env_args") from None
     return task
 
@@ -181,6 +192,10 @@ def eval_command(
     max_steps: Optional[int] = typer.Option(
         None, min=1, help="Time limit per episode (required for a task registered without one; overrides one)."
     ),
+    env: Optional[str] = typer.Option(
+        None, help="Gymnasium id to evaluate in, instead of the env the dataset names (required when it names none)."
+    ),
+    env_kwargs: Optional[str] = typer.Option(None, help="JSON keyword arguments for --env (default: the dataset's)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary."""
@@ -190,12 +205,19 @@ def eval_command(
     with _one_line_errors():
         success = SuccessConfig(success_key, success_reward)
         task = read_task(directory)
-        policy = stochact.load_policy(directory)
         env_args = task["env_args"]
+        env_name = env or env_args.get("env_name")
+        if not env_name:
+            raise ValueError(
+                f"the dataset {task.get('dataset', '')} names no environment to evaluate in; pass --env ENV_ID "
+                "(a Gymnasium id whose spaces match the dataset's)"
+            )
+        kwargs = _json_object(env_kwargs, "--env-kwargs") if env_kwargs is not None else env_args.get("env_kwargs") or {}
+        policy = stochact.load_policy(directory)
         result = evaluate(
             policy,
-            env_args["env_name"],
-            env_args.get("env_kwargs") or {},
+            env_name,
+            kwargs,
             episodes,
             seed=seed,
             num_envs=num_envs,
@@ -212,21 +234,66 @@ def eval_command(
 
 @app.command()
 def analyze(
-    dataset: Path = typer.Argument(..., help="Dataset file (robomimic-layout HDF5)."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the histograms and stochasticity.json."),
+    dataset: Path = typer.Argument(..., help=DATASET_HELP),
+    out: Optional[Path] = typer.Option(
+        None, "--out", "-o", help="Folder for report.html, the histograms and stochasticity.json."
+    ),
 ) -> None:
     """Is the dataset stochastic given the observation, and are its action dimensions independent?"""
+    from stochact.analysis.page import write_report
     from stochact.analysis.stochasticity import analyze as run_analyze
-    from stochact.data.hdf5 import load_demonstrations
+    from stochact.data.formats import load_dataset
 
     with _one_line_errors():
         if out is not None:
             _writable_dir(out)
-        demos, info = load_demonstrations(dataset)
+        demos, info = load_dataset(dataset, max_side=ANALYZE_MAX_SIDE)
         report = run_analyze(demos, out, action_space=info.action_space, episode_index=info.episode_index())
+        page = write_report(report, out, str(dataset)) if out is not None else None
     typer.echo(report.verdict)
-    if report.figures:
-        typer.echo(f"histograms: {', '.join(report.figures)}")
+    if page is not None:
+        typer.echo(f"report: {page}")
+
+
+@app.command()
+def export(
+    dataset: Path = typer.Argument(..., help=DATASET_HELP),
+    fmt: str = typer.Option("lerobot", "--format", "-f", help="Output format; one of: lerobot."),
+    out: Path = typer.Option(..., "--out", "-o", help="New folder for the exported dataset."),
+    fps: Optional[int] = typer.Option(
+        None, min=1, help="Frames per second (default: the source's LeRobot fps, else the env's control rate)."
+    ),
+    task: str = typer.Option("", help="Language instruction stored as every frame's task."),
+) -> None:
+    """Write a dataset in another tool's format (LeRobot v3.0: parquet, MP4 video, JSON metadata)."""
+    from stochact.data.formats import dataset_format, load_dataset
+    from stochact.data.lerobot import export_lerobot, read_info
+
+    with _one_line_errors():
+        if fmt != "lerobot":
+            raise ValueError(f"unknown export format {fmt!r}; known formats: lerobot")
+        demos, info = load_dataset(dataset)
+        if fps is None:
+            fps = int(read_info(dataset)["fps"]) if dataset_format(dataset) == "lerobot" else _control_rate(info.env_name, info.env_kwargs)
+        export_lerobot(demos, info, out, fps=fps, task=task)
+    typer.echo(f"wrote {len(info.episodes)} episodes ({len(demos)} frames at {fps} fps) as a LeRobot v3.0 dataset to {out}")
+
+
+def _control_rate(env_name: str | None, env_kwargs: dict[str, Any]) -> int:
+    """Steps per second of the dataset's env (its render_fps, else 1 / dt)."""
+    if not env_name:
+        raise ValueError("the dataset names no environment to take the frame rate from; pass --fps")
+    try:
+        env = gymnasium.make(env_name, **env_kwargs)
+    except (gymnasium.error.Error, ImportError) as err:
+        raise ValueError(f"cannot make {env_name} to take the frame rate from ({err}); pass --fps") from None
+    try:
+        rate = env.metadata.get("render_fps") or 1 / getattr(env.unwrapped, "dt")
+    except AttributeError:
+        raise ValueError(f"{env_name} declares neither render_fps nor dt; pass --fps") from None
+    finally:
+        env.close()
+    return max(1, round(rate))
 
 
 # Commands that live in other modules, each exposing `register(app)`: teleoperation and the car link

@@ -1,0 +1,50 @@
+"""One entry point for every dataset format stochact reads, chosen by what the path holds.
+
+- a LeRobot v3.0 folder (`meta/info.json`): `stochact.data.lerobot`
+- a Minari dataset (`metadata.json` in the folder or its `data/`): `stochact.data.minari`
+- anything else: robomimic-layout HDF5 (`stochact.data.hdf5`)
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+from stochact.data.demonstrations import Demonstrations
+from stochact.data.hdf5 import DatasetInfo, load_demonstrations
+
+Format = Literal["hdf5", "lerobot", "minari"]
+
+
+def dataset_format(path: str | os.PathLike) -> Format:
+    from stochact.data.lerobot import is_lerobot_dataset
+    from stochact.data.minari import minari_data_dir
+
+    path = Path(path)
+    if path.is_dir() and is_lerobot_dataset(path):
+        return "lerobot"
+    if path.exists() and minari_data_dir(path) is not None:
+        return "minari"
+    if path.is_dir():
+        raise ValueError(
+            f"{path} is a folder but neither a LeRobot v3.0 dataset (meta/info.json) nor a Minari dataset "
+            "(data/metadata.json); a robomimic-layout dataset is an .hdf5 file"
+        )
+    return "hdf5"
+
+
+def load_dataset(
+    path: str | os.PathLike, *, use_env: bool = True, max_side: int | None = None
+) -> tuple[Demonstrations, DatasetInfo]:
+    """Read any supported dataset. `max_side` shrinks LeRobot video frames while decoding (others keep theirs)."""
+    kind = dataset_format(path)
+    if kind == "lerobot":
+        from stochact.data.lerobot import load_lerobot
+
+        return load_lerobot(path, max_side=max_side, use_env=use_env)
+    if kind == "minari":
+        from stochact.data.minari import load_minari
+
+        return load_minari(path)
+    return load_demonstrations(path, use_env=use_env)
