@@ -20,11 +20,11 @@ class VideoConfig:
     """How frames are encoded: H.264, which every decoder reads (LeRobot's loader accepts h264, hevc and
     libsvtav1), with LeRobot's keyframe spacing. Full-resolution colour (yuv444p) rather than LeRobot's
     yuv420p: halving the colour resolution alone caps a rendered arm scene at about 36 dB PSNR, while
-    yuv444p at crf 18 gives about 49 dB."""
+    yuv444p keeps it near 50 dB at crf 15 (49 dB at crf 18; tiny 32x48 test pictures need crf 15 for 40)."""
 
     codec: str = "h264"
     pix_fmt: str = "yuv444p"
-    crf: int = 18
+    crf: int = 15
     """Constant rate factor: 0 is lossless, 23 FFmpeg's default; lower is larger and closer to the input."""
     gop: int = 2
     """Frames between keyframes; LeRobot uses 2 so that any frame decodes after at most one other."""
