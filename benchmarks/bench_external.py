@@ -17,7 +17,7 @@ import json
 import os
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 TASKS = ("gymnasium_robotics:FetchPickAndPlace-v4", "gymnasium_robotics:FetchPush-v4")
@@ -26,7 +26,7 @@ EVAL_SEED = 10_000
 """Evaluation episodes use seeds from here on, never a demonstration's."""
 
 
-def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episodes: int) -> dict:
+def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
@@ -35,7 +35,9 @@ def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episod
     from stochact.evaluate import FidelityConfig, evaluate
 
     demos, info = load_demonstrations(dataset)
-    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
+    allowed = stochact.policy_options(method)
+    kwargs = {k: v for k, v in overrides.items() if k in allowed}
+    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **kwargs)
     start = time.perf_counter()
     stochact.train(policy, demos, steps=steps, seed=seed, progress=False)
     train_s = time.perf_counter() - start
@@ -62,6 +64,7 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=50)
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--policy-kwargs", default="{}", help="JSON overrides for make_policy, applied where a method has them.")
     parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -82,13 +85,14 @@ def main() -> None:
             summary = collect(task, args.demos, seed=0, out=dataset, progress=False)
             emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
                   "demonstrator_success": summary.successes / summary.episodes})
-            jobs += [(str(dataset), task, m, s, args.steps, args.episodes)
+            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, json.loads(args.policy_kwargs))
                      for m in args.methods.split(",") for s in range(args.seeds)]
         start = time.perf_counter()
         with ProcessPoolExecutor(args.workers) as pool:
-            cells = [future.result() for future in [pool.submit(run_cell, *job) for job in jobs]]
-        for cell in cells:
-            emit(cell)
+            cells = []
+            for future in as_completed([pool.submit(run_cell, *job) for job in jobs]):
+                cells.append(future.result())
+                emit(cells[-1])
     for task in args.tasks.split(","):
         for method in args.methods.split(","):
             mine = [c for c in cells if c["task"] == task and c["method"] == method]

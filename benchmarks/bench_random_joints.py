@@ -17,7 +17,7 @@ import argparse
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
@@ -101,10 +101,11 @@ def main() -> None:
         methods = args.methods.split(",") if args.methods else (
             CATEGORICAL_METHODS if kind == "categorical" else CONTINUOUS_METHODS)
         jobs = [(kind, i, m, args.steps) for i in range(args.problems) for m in methods]
+        records = []
         with ProcessPoolExecutor(args.workers) as pool:
-            records = [f.result() for f in [pool.submit(run, *job) for job in jobs]]
-        for record in records:
-            print(json.dumps(record), flush=True)
+            for future in as_completed([pool.submit(run, *job) for job in jobs]):
+                records.append(future.result())
+                print(json.dumps(records[-1]), flush=True)
         for method in methods:
             print(json.dumps(summarise(records, kind, method)), flush=True)
 

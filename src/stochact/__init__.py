@@ -13,7 +13,7 @@ from stochact import envs  # noqa: E402,F401  (registers the tasks)
 from stochact.data.demonstrations import Demonstrations  # noqa: E402
 from stochact.experts import Expert, make_expert  # noqa: E402
 from stochact.heads import HEADS, PAPER_METHODS  # noqa: E402
-from stochact.policy import Policy, load_policy, make_policy  # noqa: E402
+from stochact.policy import Policy, load_policy, make_policy, policy_options  # noqa: E402
 from stochact.train import train  # noqa: E402
 
 
@@ -32,5 +32,6 @@ __all__ = [
     "make_expert",
     "make_policy",
     "methods",
+    "policy_options",
     "train",
 ]

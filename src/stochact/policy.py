@@ -193,6 +193,12 @@ def _build_config(config_type: type, values: dict[str, Any], what: str):
     return config_type(**values)
 
 
+def policy_options(method: str) -> set[str]:
+    """The option names `make_policy` takes for `method` (encoder, action representation and head fields)."""
+    configs = (EncoderConfig, ActionConfig, head_class(method).config_class)
+    return {f.name for config in configs for f in dataclasses.fields(config)}
+
+
 def make_policy(
     method: str, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0, **overrides: Any
 ) -> Policy:
@@ -204,7 +210,7 @@ def make_policy(
     encoder_fields = {f.name for f in dataclasses.fields(EncoderConfig)}
     head_fields = {f.name for f in dataclasses.fields(head_type.config_class)}
     action_fields = {f.name for f in dataclasses.fields(ActionConfig)}
-    valid = encoder_fields | head_fields | action_fields
+    valid = policy_options(method)
     if unknown := set(overrides) - valid:
         raise ValueError(f"unknown option(s) {sorted(unknown)} for method {method!r}; valid options: {sorted(valid)}")
     encoder_config = EncoderConfig(**{k: v for k, v in overrides.items() if k in encoder_fields})

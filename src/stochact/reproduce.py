@@ -40,7 +40,7 @@ class TaskSetup:
     paper: dict[str, float]
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Overrides for `make_policy` (the car uses the paper's FC128-ReLU-FC16 encoder)."""
+    """Overrides for `make_policy` (the car uses the paper's FC128-ReLU-FC16 encoder and GMM-4 heads)."""
     action_names: tuple[str, ...] = ()
     """Labels of the action dimensions in the histograms."""
     steps: int = 3000
@@ -50,7 +50,8 @@ class TaskSetup:
     in docs/results/README.md."""
 
 
-CAR_NETWORK = {"trunk_sizes": (128,), "feature_dim": 16}
+CAR_NETWORK = {"trunk_sizes": (128,), "feature_dim": 16, "continuous": "values"}
+"""The paper's car network (FC128-ReLU-FC16), and its Gaussian mixtures over the PWM values (not bins)."""
 CAR_ACTIONS = ("left PWM", "right PWM")
 ARM_ACTIONS = ("x move", "y move", "z move", "gripper")
 TASKS: dict[str, TaskSetup] = {

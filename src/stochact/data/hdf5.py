@@ -266,6 +266,23 @@ class DatasetInfo:
     """Where the spaces came from: stored in the file, built from the env, or inferred from the data."""
     episodes: tuple[EpisodeInfo, ...] = field(default_factory=tuple)
 
+    @classmethod
+    def from_env_args(
+        cls, path: Path, env_args: Mapping[str, Any], observation_space: spaces.Space, action_space: spaces.Space,
+        spaces_from: str, episodes: Sequence[EpisodeInfo],
+    ) -> DatasetInfo:
+        """The info of a dataset whose task is described by robomimic-style `env_args`."""
+        return cls(
+            path=path,
+            env_name=env_args.get("env_name"),
+            env_kwargs=dict(env_args.get("env_kwargs") or {}),
+            env_type=env_args.get("type"),
+            observation_space=observation_space,
+            action_space=action_space,
+            spaces_from=spaces_from,
+            episodes=tuple(episodes),
+        )
+
     @property
     def env_args(self) -> dict[str, Any]:
         """robomimic's env_args, as stored in the file."""
@@ -322,16 +339,7 @@ def load_demonstrations(
             f"{path}: obs/ keys {sorted(observations)} do not match the observation space's {sorted(obs_space.spaces)}"
         )
     actions = _cast_actions(actions, action_space, path)
-    info = DatasetInfo(
-        path=path,
-        env_name=env_args.get("env_name"),
-        env_kwargs=dict(env_args.get("env_kwargs") or {}),
-        env_type=env_args.get("type"),
-        observation_space=obs_space,
-        action_space=action_space,
-        spaces_from=spaces_from,
-        episodes=tuple(episodes),
-    )
+    info = DatasetInfo.from_env_args(path, env_args, obs_space, action_space, spaces_from, episodes)
     return Demonstrations(observations, actions), info
 
 

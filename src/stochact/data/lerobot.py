@@ -142,17 +142,7 @@ def load_lerobot(
     obs_space = _with_image_shapes(obs_space, observations)
     flat = not isinstance(obs_space, spaces.Dict)
     demos = Demonstrations(observations[ARRAY_OBS_KEY] if flat else observations, _cast_actions(actions, action_space, root))
-    dataset_info = DatasetInfo(
-        path=root,
-        env_name=env_args.get("env_name"),
-        env_kwargs=dict(env_args.get("env_kwargs") or {}),
-        env_type=env_args.get("type"),
-        observation_space=obs_space,
-        action_space=action_space,
-        spaces_from=spaces_from,
-        episodes=episodes,
-    )
-    return demos, dataset_info
+    return demos, DatasetInfo.from_env_args(root, env_args, obs_space, action_space, spaces_from, episodes)
 
 
 def _feature_array(table, name: str, feature: dict[str, Any]) -> np.ndarray:

@@ -138,7 +138,7 @@ class AutoregressiveHead(Head):
                     h = h.relu_()
             if self.sizes[k] < h.shape[1]:
                 h = h[:, : self.sizes[k]]  # drop the output layer's padding
-            value = sample_with_noise(dim, h, gumbels[k], None if dim.kind == "categorical" else next(normals), cfg.min_std)
+            value = sample_with_noise(dim, h, gumbels[k], None if dim.kind == "categorical" else next(normals), cfg)
             values.append(value)
             if k < num_dims - 1:  # add the sampled dimension's encoding @ its rows to later dimensions' layer 1
                 if dim.kind == "categorical":

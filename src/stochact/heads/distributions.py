@@ -33,11 +33,18 @@ class MixtureConfig(HeadConfig):
     """Floor on a component's std, in units of the dimension's demonstrated std (see `dim_log_prob`)."""
     low_noise: bool = False
     """Sample a component by its weight and return its mean (robomimic's `low_noise_eval`), not a draw from it."""
+    top_p: float = 1.0
+    """Nucleus sampling: each categorical choice (a category, a bin, a mixture component) is drawn from the most
+    probable choices that make up this much of its mass; 1 samples the full distribution. A policy that samples a
+    1%-likely wrong choice at each of 50 steps errs in 40% of episodes, where the demonstrator never did: truncating
+    the tail drops the model's residual uncertainty and keeps every mode that carries real mass."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.num_components < 1:
             raise ValueError(f"num_components must be >= 1, got {self.num_components}")
+        if not 0 < self.top_p <= 1:
+            raise ValueError(f"top_p must be in (0, 1], got {self.top_p}")
         if not 0 < self.min_std < 1:
             raise ValueError(f"min_std must be in (0, 1) (a fraction of the dimension's std), got {self.min_std}")
 
@@ -109,8 +116,18 @@ def draw_noise(
     return g.split(widths, dim=1), radius.mul_(angle).unbind(1)
 
 
+def nucleus(logits: torch.Tensor, top_p: float) -> torch.Tensor:
+    """`logits` (B, C) with every choice outside the smallest most-probable set of mass >= top_p set to -inf."""
+    if top_p >= 1.0:
+        return logits
+    probs, order = torch.softmax(logits, dim=-1).sort(dim=-1, descending=True)
+    outside_sorted = (probs.cumsum(dim=-1) - probs) >= top_p  # the mass before a choice already reaches top_p
+    outside = torch.zeros_like(outside_sorted).scatter(-1, order, outside_sorted)
+    return logits.masked_fill(outside, -math.inf)
+
+
 def sample_with_noise(
-    dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: torch.Tensor | None, min_std: float
+    dim: ActionDim, params: torch.Tensor, g: torch.Tensor, n: torch.Tensor | None, config: MixtureConfig
 ) -> torch.Tensor:
     """One draw per row, (B, param_size) -> (B,), with the noise given: Gumbel `g` (B, width) and, for a mixture,
     N(0, 1) `n` (B,). Categorical by Gumbel-max; a mixture picks its component by Gumbel-max, then its Gaussian
@@ -119,12 +136,12 @@ def sample_with_noise(
     Categorical dimensions return int64 indices (callers convert once for all dimensions); mixtures return floats.
     """
     if dim.kind == "categorical":
-        return (params + g).argmax(dim=-1)
+        return (nucleus(params, config.top_p) + g).argmax(dim=-1)
     k = g.shape[1]
-    component = (params[:, :k] + g).argmax(dim=-1, keepdim=True)  # (B, 1)
+    component = (nucleus(params[:, :k], config.top_p) + g).argmax(dim=-1, keepdim=True)  # (B, 1)
     mu_log_std = params.view(len(params), 3, k)[:, 1:].gather(2, component.unsqueeze(1).expand(-1, 2, 1))  # (B, 2, 1)
     mu, log_std = mu_log_std.view(-1, 2).unbind(1)
-    return torch.addcmul(mu, log_std.clamp(math.log(min_std), LOG_STD_MAX).exp(), n)
+    return torch.addcmul(mu, log_std.clamp(math.log(config.min_std), LOG_STD_MAX).exp(), n)
 
 
 def initialize_mixture(weight: torch.Tensor, bias: torch.Tensor, values: torch.Tensor, min_std: float) -> None:
@@ -190,7 +207,7 @@ class Factorized(nn.Module):
         gumbels, normals = draw_noise(dims, self.config.num_components, len(x), generator, x.device)
         normals = iter(n.mul_(0.0) if self.config.low_noise else n for n in normals)
         values = [
-            sample_with_noise(d, p, g, None if d.kind == "categorical" else next(normals), self.config.min_std)
+            sample_with_noise(d, p, g, None if d.kind == "categorical" else next(normals), self.config)
             for d, p, g in zip(dims, self.params(x), gumbels)
         ]
         return torch.stack(values, dim=1).float()  # (B, D); stack promotes int64 indices next to mixture values

@@ -30,7 +30,7 @@ from torch.nn import functional as F
 
 from stochact.encoders import mlp
 from stochact.heads.base import Head
-from stochact.heads.distributions import Factorized, encode_actions, encoding_width, gumbel, normal
+from stochact.heads.distributions import Factorized, encode_actions, encoding_width, gumbel, normal, nucleus
 from stochact.heads.independent import IndependentConfig
 from stochact.spaces import ActionSpec
 
@@ -184,7 +184,7 @@ class VariationalHead(Head):
         size, batch = self.config.latent_size, len(features)
         prior = self._prior(features)
         if self.latent == "categorical":
-            index = (prior + gumbel((batch, size), generator, features.device)).argmax(-1)
+            index = (nucleus(prior, self.config.top_p) + gumbel((batch, size), generator, features.device)).argmax(-1)
             z = F.one_hot(index, size).float()
         else:
             mean, log_var = prior.chunk(2, dim=-1)
