@@ -145,3 +145,14 @@ def test_knn_neighbours_come_from_other_demonstrations():
     members = members.reshape(distances.shape)  # (centres, k + 1), centre first
     assert (episodes[members[:, 1:]] != episodes[members[:, :1]]).all()
     assert (np.diff(distances, axis=1) >= 0).all() and (distances[:, 0] == 0).all()
+
+
+def test_few_valued_continuous_dimensions_are_pointed_out():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(300, 2)).astype(np.float32)
+    keys = rng.choice(np.array([-1.0, -0.3, 0.0, 0.3, 1.0], np.float32), size=300)
+    actions = np.stack([keys, rng.uniform(-1, 1, 300).astype(np.float32)], axis=1)
+    space = spaces.Box(-1, 1, (2,), np.float32)
+    report = analyze(Demonstrations(obs, actions), action_space=space)
+    assert "continuous dimensions on few values: a0 (5);" in report.verdict
+    assert "a1" not in report.verdict.splitlines()[-1]

@@ -222,7 +222,7 @@ def analyze(
         independence_violated=violated,
         verdict="",
     )
-    report.verdict = _verdict(report, action_names)
+    report.verdict = _verdict(report, action_names) + _few_valued_note(actions, categorical, action_names)
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -415,6 +415,22 @@ def _test(observed: float, null: np.ndarray, config: AnalysisConfig) -> Dependen
 
 
 # ------------------------------------------------------------------------------------------ report
+FEW_VALUES = 32
+"""A continuous dimension with at most this many distinct values is keyboard- or button-like (ActionConfig.num_bins)."""
+
+
+def _few_valued_note(actions: np.ndarray, categorical: np.ndarray, names: list[str] | None) -> str:
+    """A line on continuous dimensions that take only a few values: a per-dimension Gaussian mixture collapses on
+    them, while the binned representation (the likelihood heads' default) models them exactly."""
+    few = [(d, len(np.unique(actions[:, d]))) for d in np.flatnonzero(~categorical)]
+    few = [(d, n) for d, n in few if n <= FEW_VALUES]
+    if not few:
+        return ""
+    listed = ", ".join(f"{names[d] if names else f'a{d}'} ({n})" for d, n in few)
+    return (f"\ncontinuous dimensions on few values: {listed}; binned heads (continuous='bins', the default for the "
+            "likelihood heads) represent them exactly, a Gaussian mixture per dimension tends to collapse on them")
+
+
 def _verdict(report: StochasticityReport, names: list[str] | None) -> str:
     def name(d: int) -> str:
         return names[d] if names is not None else f"a{d}"
