@@ -5,6 +5,8 @@ from __future__ import annotations
 from stochact.heads.autoregressive import AutoregressiveHead
 from stochact.heads.base import Head, HeadConfig
 from stochact.heads.deterministic import DeterministicHead
+from stochact.heads.diffusion import DiffusionHead
+from stochact.heads.flow import FlowHead
 from stochact.heads.gan import GanHead, WganHead
 from stochact.heads.independent import IndependentHead
 from stochact.heads.joint import JointHead
@@ -18,6 +20,8 @@ HEADS: dict[str, type[Head]] = {
     "variational": VariationalHead,
     "deterministic": DeterministicHead,
     "joint": JointHead,
+    "diffusion": DiffusionHead,
+    "flow": FlowHead,
 }
 
 PAPER_METHODS: tuple[str, ...] = ("independent", "autoregressive", "gan", "variational")

@@ -1,0 +1,88 @@
+"""A conditional denoising diffusion head in the style of Diffusion Policy (Chi et al., 2023).
+
+Training is DDPM's (Ho et al., 2020): noise the encoded action to a random level k of `train_timesteps` (drawn
+weighted towards low noise, see `low_noise_emphasis`) and regress the noise. The noise levels follow the cosine
+schedule (Nichol & Dhariwal, 2021). Sampling is deterministic DDIM
+(Song et al., 2021) over `sampling_steps` levels spaced "trailing" from the noisiest one (Lin et al., 2024), so the
+first step starts from pure noise. Each step's estimate of the clean action is clipped to the demonstrations' range,
+as Diffusion Policy clips to its [-1, 1] normalisation: with noise prediction, the first steps divide by a signal
+scale near 0 and would otherwise throw the estimate far outside the data. The encoding of categorical dimensions
+(+-1 one-hots, decoded by argmax) is `stochact.heads.denoising`'s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from stochact.heads.denoising import DenoisingConfig, DenoisingHead, Predict
+from stochact.spaces import ActionSpec
+
+UNFITTED_RANGE = 3.0
+"""Until fitted to demonstrations, a continuous coordinate is clipped to +-3 standard deviations."""
+
+
+@dataclass
+class DiffusionConfig(DenoisingConfig):
+    train_timesteps: int = 100
+    """Discrete noise levels of DDPM training (Diffusion Policy uses 100); DDIM samples a subset of them."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.sampling_steps <= self.train_timesteps:
+            raise ValueError(f"sampling_steps ({self.sampling_steps}) must not exceed train_timesteps ({self.train_timesteps})")
+
+
+def cosine_alphas_cumprod(timesteps: int, offset: float = 0.008, max_beta: float = 0.999) -> torch.Tensor:
+    """Signal fraction alpha_bar_k of each noise level k (Nichol & Dhariwal's Eq. 17, betas clipped at 0.999), (T,)."""
+
+    def alpha_bar(s: float) -> float:
+        return math.cos((s + offset) / (1 + offset) * math.pi / 2) ** 2
+
+    betas = [min(1 - alpha_bar((k + 1) / timesteps) / alpha_bar(k / timesteps), max_beta) for k in range(timesteps)]
+    return torch.cumprod(1 - torch.tensor(betas, dtype=torch.float64), dim=0).float()
+
+
+class DiffusionHead(DenoisingHead):
+    config_class = DiffusionConfig
+
+    def __init__(self, feature_dim: int, spec: ActionSpec, config: DiffusionConfig):
+        super().__init__(feature_dim, spec, config)
+        self.config: DiffusionConfig = config
+        alphas_cumprod = cosine_alphas_cumprod(config.train_timesteps)
+        self.register_buffer("alphas_cumprod", alphas_cumprod, persistent=False)  # (T,)
+        levels = self.sampling_levels()
+        signal = alphas_cumprod[levels].tolist() + [1.0]  # the last step lands on the clean action
+        self.ddim_steps = [(a, p) for a, p in zip(signal[:-1], signal[1:])]  # (alpha_bar now, alpha_bar next)
+        low = torch.where(self.categorical_columns, -1.0, -UNFITTED_RANGE)
+        self.register_buffer("low", low)  # (E,) clip range of the clean-action estimate
+        self.register_buffer("high", -low)
+
+    def sampling_levels(self) -> torch.Tensor:
+        """DDIM's noise levels, noisiest first: T-1 and then every T/S levels down ("trailing" spacing), (S,)."""
+        steps, timesteps = self.config.sampling_steps, self.config.train_timesteps
+        return (timesteps - torch.arange(steps) * (timesteps / steps)).round().long() - 1
+
+    def make_sampling_times(self):
+        return self.sampling_levels() / self.config.train_timesteps
+
+    def initialize_from_data(self, actions):
+        encoded = self.encode(actions)
+        self.low.copy_(torch.where(self.categorical_columns, -1.0, encoded.min(dim=0).values))
+        self.high.copy_(torch.where(self.categorical_columns, 1.0, encoded.max(dim=0).values))
+
+    def noised(self, clean):
+        levels = (self.training_noise_levels(len(clean), clean.device) * self.config.train_timesteps).long()
+        signal = self.alphas_cumprod[levels].unsqueeze(1)  # (B, 1)
+        noise = torch.randn_like(clean)
+        noisy = signal.sqrt() * clean + (1 - signal).sqrt() * noise
+        return noisy, levels / self.config.train_timesteps, noise
+
+    def integrate(self, predict: Predict, x: torch.Tensor) -> torch.Tensor:
+        for i, (signal, next_signal) in enumerate(self.ddim_steps):
+            noise = predict(i, x)
+            clean = torch.sub(x, noise, alpha=math.sqrt(1 - signal)).div_(math.sqrt(signal)).clamp_(self.low, self.high)
+            x = torch.add(clean.mul_(math.sqrt(next_signal)), noise, alpha=math.sqrt(1 - next_signal))
+        return x
