@@ -41,6 +41,10 @@ class DenoisingConfig(HeadConfig):
     """Training draws noise levels s in [0, 1] (0: the clean action) from Beta(1, p), density p (1 - s)^(p - 1): 1 is
     uniform (DDPM's and rectified flow's rule); larger spends more updates near the data, where a sample's precision
     is decided. On random continuous joints 3 roughly halves flow's off-support rate against 1 at the same budget."""
+    lr_scale: float = 3.0
+    """The optimiser starts at the training learning rate times this and decays it to 0 on a cosine over training
+    (Diffusion Policy's schedule): the regression targets are noisy, so a large early step and a small late one beat
+    a constant one (on random continuous joints, 1e-3 constant leaves about twice the off-support rate)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -48,6 +52,8 @@ class DenoisingConfig(HeadConfig):
             raise ValueError(f"sampling_steps must be >= 1, got {self.sampling_steps}")
         if self.low_noise_emphasis < 1:
             raise ValueError(f"low_noise_emphasis must be >= 1 (1: uniform noise levels), got {self.low_noise_emphasis}")
+        if self.lr_scale <= 0:
+            raise ValueError(f"lr_scale must be > 0, got {self.lr_scale}")
         if self.time_embedding_size < 4 or self.time_embedding_size % 2:
             raise ValueError(f"time_embedding_size must be an even number >= 4, got {self.time_embedding_size}")
 
@@ -122,6 +128,15 @@ class DenoisingHead(Head):
         """Noise levels s in [0, 1) for a training batch, (B,), from Beta(1, `low_noise_emphasis`) by inversion."""
         u = torch.rand(batch, device=device)
         return 1 - u.pow(1 / self.config.low_noise_emphasis)
+
+    def configure_optimizers(self, policy, lr):
+        return {"policy": torch.optim.Adam(policy.parameters(), lr=lr * self.config.lr_scale)}
+
+    def training_step(self, policy, observations, actions, optimizers, progress, max_grad_norm=None):
+        for group in optimizers["policy"].param_groups:  # the cosine decay of `lr_scale`
+            group.setdefault("initial_lr", group["lr"])
+            group["lr"] = group["initial_lr"] * 0.5 * (1 + math.cos(math.pi * progress))
+        return super().training_step(policy, observations, actions, optimizers, progress, max_grad_norm)
 
     def loss(self, features, actions, progress):
         noisy, t, target = self.noised(self.encode(actions))
