@@ -7,6 +7,8 @@ end-effector position, gripper state); action: the arm's MultiDiscrete([3, 3, 3,
 Targets (issue 2): autoregressive <= 1.3x independent at batch 1; image policy <= 5 ms at batch 1.
 `sample_many64_ms` is 64 draws for one observation with `Policy.sample_many` (encoded once), beside `sample` on 64
 copies of it.
+`latency_by_sampling_steps_ms` is the iterative heads' (diffusion, flow) batch-1 latency at 1, 5, 10 and 20 network
+evaluations, on the vector observation (target: <= 3 ms at 10 steps).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ OBSERVATIONS = {
         }
     ),
 }
+SAMPLING_STEPS = (1, 5, 10, 20)
+ITERATIVE_METHODS = ("diffusion", "flow")
 ACTIONS = {"arm": spaces.MultiDiscrete([3, 3, 3, 2]), "car": spaces.Box(0.0, 1.0, (2,), np.float32)}
 
 
@@ -58,6 +62,22 @@ def median_seconds(fn, repeats: int) -> float:
 
 def emit(**record) -> None:
     print(json.dumps(record), flush=True)
+
+
+def sampling_steps_latency(repeats: int, device: torch.device, rng: np.random.Generator) -> None:
+    """Batch-1 latency of the iterative heads against their number of sampling steps."""
+    obs_space = OBSERVATIONS["vector"]
+    one = batch_of(obs_space, 1, rng)
+    for act_name, act_space in ACTIONS.items():
+        for method in ITERATIVE_METHODS:
+            for steps in SAMPLING_STEPS:
+                policy = stochact.make_policy(method, obs_space, act_space, sampling_steps=steps).to(device)
+                generator = torch.Generator(device).manual_seed(0)
+                b1 = median_seconds(lambda: policy.sample(one, generator=generator), repeats)
+                emit(
+                    figure="latency_by_sampling_steps_ms", value=round(b1 * 1e3, 3), sampling_steps=steps,
+                    observation="vector", action=act_name, method=method, device=str(device),
+                )
 
 
 def main() -> None:
@@ -97,6 +117,7 @@ def main() -> None:
                 emit(figure="train_samples_per_s", value=round(args.train_steps * 64 / elapsed, 1), **common)
             ratio = latency_b1["autoregressive"] / latency_b1["independent"]
             emit(figure="autoregressive_over_independent_batch1", value=round(ratio, 3), observation=obs_name, action=act_name, target="<= 1.3")
+    sampling_steps_latency(args.repeats, device, rng)
 
 
 if __name__ == "__main__":
