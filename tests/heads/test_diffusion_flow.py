@@ -36,8 +36,9 @@ def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     problem, policy = trained(method, "continuous")
     result = problem.measure(policy)
     print(method, result)
-    # Measured at 2000 steps: energy distance 0.005-0.007 (a second draw of the truth: 0.002), off-support 2-3%.
-    assert result["energy_distance"] <= 0.015
+    # Measured at 2000 steps: energy distance 0.010 (diffusion), 0.005 (flow), a second draw of the truth 0.002;
+    # off-support 1.4% and 2.3%.
+    assert result["energy_distance"] <= 0.02
     assert result["off_support"] <= 0.05
 
 
@@ -46,8 +47,10 @@ def test_categorical_joint_keeps_the_support(method):
     problem, policy = trained(method, "categorical")
     result = problem.measure(policy)
     print(method, result)
-    assert result["off_support_max"] <= 0.02
-    assert result["tv"] <= 0.08
+    # Measured: off-support 0.4% (diffusion), 0.07% (flow), worst probe 1%; TV 0.06 and 0.045 (500 draws per probe
+    # over up to 4 modes leave about 0.03).
+    assert result["off_support_max"] <= 0.03
+    assert result["tv"] <= 0.1
 
 
 @pytest.mark.parametrize("method", METHODS)

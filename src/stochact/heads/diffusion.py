@@ -6,7 +6,9 @@ schedule (Nichol & Dhariwal, 2021). Sampling is deterministic DDIM
 (Song et al., 2021) over `sampling_steps` levels spaced "trailing" from the noisiest one (Lin et al., 2024), so the
 first step starts from pure noise. Each step's estimate of the clean action is clipped to the demonstrations' range,
 as Diffusion Policy clips to its [-1, 1] normalisation: with noise prediction, the first steps divide by a signal
-scale near 0 and would otherwise throw the estimate far outside the data. The encoding of categorical dimensions
+scale near 0 and would otherwise throw the estimate far outside the data. The step then continues with the noise
+that the clipped estimate implies, not the network's, so that each iterate stays a consistent noisy sample (with
+the network's noise, more steps mixed the modes of categorical dimensions: 17% off-support at 20 steps). The encoding of categorical dimensions
 (+-1 one-hots, decoded by argmax) is `stochact.heads.denoising`'s.
 """
 
@@ -84,5 +86,6 @@ class DiffusionHead(DenoisingHead):
         for i, (signal, next_signal) in enumerate(self.ddim_steps):
             noise = predict(i, x)
             clean = torch.sub(x, noise, alpha=math.sqrt(1 - signal)).div_(math.sqrt(signal)).clamp_(self.low, self.high)
+            noise = torch.sub(x, clean, alpha=math.sqrt(signal)).div_(math.sqrt(1 - signal))  # the noise x implies
             x = torch.add(clean.mul_(math.sqrt(next_signal)), noise, alpha=math.sqrt(1 - next_signal))
         return x
