@@ -92,6 +92,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kind", choices=("categorical", "continuous", "both"), default="both")
     parser.add_argument("--problems", type=int, default=20)
+    parser.add_argument("--first", type=int, default=0, help="Index of the first problem (to split a run).")
     parser.add_argument("--methods", default=None, help="Comma-separated; default depends on the kind.")
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -100,7 +101,7 @@ def main() -> None:
     for kind in kinds:
         methods = args.methods.split(",") if args.methods else (
             CATEGORICAL_METHODS if kind == "categorical" else CONTINUOUS_METHODS)
-        jobs = [(kind, i, m, args.steps) for i in range(args.problems) for m in methods]
+        jobs = [(kind, i, m, args.steps) for i in range(args.first, args.first + args.problems) for m in methods]
         records = []
         with ProcessPoolExecutor(args.workers) as pool:
             for future in as_completed([pool.submit(run, *job) for job in jobs]):
