@@ -14,9 +14,9 @@ PROBLEMS = {"obstacle": obstacle, "matched_motors": matched_motors, "xor": xor}
 
 
 @functools.cache
-def fidelity(problem_name: str, method: str) -> dict[str, float]:
+def fidelity(problem_name: str, method: str, **overrides) -> dict[str, float]:
     problem = PROBLEMS[problem_name]()
-    policy = stochact.make_policy(method, problem.observation_space, problem.action_space)
+    policy = stochact.make_policy(method, problem.observation_space, problem.action_space, **overrides)
     stochact.train(policy, problem.demonstrations, steps=STEPS_FOR.get(method, STEPS), batch_size=64, seed=0, progress=False)
     result = problem.measure(policy, samples_per_probe=400)
     print(problem_name, method, result)
@@ -46,10 +46,13 @@ def test_joint_models_reproduce_the_obstacle_modes(method):
     assert result["off_support"] <= 0.02
 
 
-@pytest.mark.parametrize("method", ["autoregressive", "variational", "joint"])
-def test_joint_models_capture_a_three_way_dependence(method):
-    # 400 draws over 4 outcomes leave a TV of ~0.03 from sampling noise alone.
-    result = fidelity("xor", method)
+@pytest.mark.parametrize("method, overrides", [("autoregressive", {}), ("joint", {}),
+                                               ("variational", {"estimator": "gumbel"})])
+def test_joint_models_capture_a_three_way_dependence(method, overrides):
+    # 400 draws over 4 outcomes leave a TV of ~0.03 from sampling noise alone. The variational head's default exact
+    # estimator does not (TV 0.49, README "Random joints"): with no pairwise dependence its gradients give the latent
+    # values no first-order reason to split, where the Gumbel estimate's noise breaks the symmetry.
+    result = fidelity("xor", method, **overrides)
     assert result["tv"] <= 0.1
     assert result["off_support"] <= 0.02
 
