@@ -1,4 +1,4 @@
-"""RC-car tasks (issue 4): step cost, and how the demonstrator and samplers built from it do.
+"""RC-car tasks: step cost, and how the demonstrator and samplers built from it do.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_car_envs.py --episodes 200 --out car_bench.json
 

@@ -4,7 +4,7 @@
 
 Prints one JSON line per figure. Observations: a 16-dim vector, and the arm tasks' layout (150x150 RGB image,
 end-effector position, gripper state); action: the arm's MultiDiscrete([3, 3, 3, 2]), and a 2-dim Box for the car.
-Targets (issue 2): autoregressive <= 1.3x independent at batch 1; image policy <= 5 ms at batch 1.
+Targets: autoregressive <= 1.3x independent at batch 1; image policy <= 5 ms at batch 1.
 `sample_many64_ms` is 64 draws for one observation with `Policy.sample_many` (encoded once), beside `sample` on 64
 copies of it.
 `latency_by_sampling_steps_ms` is the iterative heads' (diffusion, flow) batch-1 latency at 1, 5, 10 and 20 network

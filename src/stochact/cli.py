@@ -309,7 +309,7 @@ def _control_rate(env_name: str | None, env_kwargs: dict[str, Any]) -> int:
 
 
 # Commands that live in other modules, each exposing `register(app)`: teleoperation and the car link
-# (issue 6) and the paper reproduction. A module not present in this install is skipped.
+# and the paper reproduction. A module not present in this install is skipped.
 PLUGINS = ("stochact.link.cli", "stochact.reproduce")
 
 

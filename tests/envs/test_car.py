@@ -1,4 +1,4 @@
-"""The RC-car model and its two tasks (issue 4): physics, sensors, Gymnasium conformance, bad input."""
+"""The RC-car model and its two tasks: physics, sensors, Gymnasium conformance, bad input."""
 
 import gymnasium
 import numpy as np

@@ -1,4 +1,4 @@
-"""The batch-1 sampling paths (one noise draw, incremental autoregressive steps) and `Policy.sample_many` (issue 2).
+"""The batch-1 sampling paths (one noise draw, incremental autoregressive steps) and `Policy.sample_many`.
 
 The likelihood (`log_prob`, teacher forcing) defines each head's distribution; the samplers are checked against it.
 """

@@ -8,7 +8,7 @@ per layer, and a sampling step is `addmm` on a (in, out) slice, the fastest layo
 
 Training feeds the expert's earlier dimensions (teacher forcing), so every dimension's loss comes from one pass.
 Sampling goes one dimension after another, but cheaply, because at batch 1 the cost is the number of ops, not
-their size (issue 2): the features' projection for every dimension is one matmul, all noise is one draw, and once
+their size: the features' projection for every dimension is one matmul, all noise is one draw, and once
 dimension j is sampled its encoding's contribution to every later dimension is added with one row look-up (one-hot
 times a matrix is a row), so dimension k costs its own MLP and about three ops more.
 """

@@ -86,7 +86,7 @@ def dim_log_prob(dim: ActionDim, params: torch.Tensor, target: torch.Tensor, min
     return torch.logsumexp(F.log_softmax(logits, dim=-1) + log_normal, dim=-1)
 
 
-# At batch 1 much of sampling's cost is per-op overhead rather than arithmetic (issue 2), so the fast paths below
+# At batch 1 much of sampling's cost is per-op overhead rather than arithmetic, so the fast paths below
 # draw every dimension's noise in one `uniform` call and transform it with a handful of in-place ops.
 
 

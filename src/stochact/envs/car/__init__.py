@@ -1,4 +1,4 @@
-"""The RC-car tasks (issue 4): a differential-drive car with mismatched PWM motors and an 8-photosensor bar.
+"""The RC-car tasks: a differential-drive car with mismatched PWM motors and an 8-photosensor bar.
 
 `model` holds the car itself (pure numpy, also run behind the UDP link); `track` the floors it drives on.
 """

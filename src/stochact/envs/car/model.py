@@ -2,7 +2,7 @@
 
 Modelled on the paper's car (TI Robot Systems Learning Kit): two independently driven wheels, open-loop
 PWM with no speed or torque feedback, and a row of eight reflectance sensors under the front bumper.
-Pure numpy and free of Gymnasium, so the same model can run behind the UDP link (issue 6).
+Pure numpy and free of Gymnasium, so the same model can run behind the UDP link.
 
 Frames: world x forward along the start heading, y to the left, heading in radians counter-clockwise.
 Sensor bit 0 is the leftmost sensor, so "11000000" means the line is under the left edge of the bar.
