@@ -39,9 +39,9 @@ def test_truncated_weights_are_reported(saved):
 def test_unknown_method_is_reported(saved):
     _, path = saved
     config = json.loads((path / "policy.json").read_text())
-    config["method"] = "diffusion"
+    config["method"] = "pixelcnn"
     (path / "policy.json").write_text(json.dumps(config))
-    with pytest.raises(ValueError, match="unknown method 'diffusion'"):
+    with pytest.raises(ValueError, match="unknown method 'pixelcnn'"):
         stochact.load_policy(path)
 
 

@@ -46,7 +46,7 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path):
     runner = CliRunner()
     for args, message in [
         (["--tasks", "Juggle"], "unknown task(s) ['Juggle']"),
-        (["--methods", "diffusion"], "unknown method(s) ['diffusion']"),
+        (["--methods", "pixelcnn"], "unknown method(s) ['pixelcnn']"),
     ]:
         result = runner.invoke(app, ["reproduce", *args, "--out", str(tmp_path / "r")])
         assert result.exit_code == 1

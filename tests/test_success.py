@@ -157,6 +157,9 @@ def test_collect_stores_the_same_judgement(tmp_path):
 
 def test_committed_results_still_load():
     cell = json.loads(RESULTS.read_text())["cells"][0]["result"]  # beside the result: training time etc.
+    added = ("max_steps", "success_key", "success_reward_threshold", "success_source", "return_mean", "return_std",
+             "length_mean", "length_std", "dt", "completion_steps_mean", "completion_steps_std", "diagnostics")
+    cell = {k: v for k, v in cell.items() if k not in added}  # as written before those fields existed
     result = EvalResult.from_dict(cell)
     assert result.success_source == "info['is_success']" and result.successes == cell["successes"]
     assert result.return_mean is None and result.summary().startswith(f"{cell['env_name']}: success")
