@@ -69,7 +69,7 @@ def test_missing_and_garbled_checkpoints(tmp_path, saved):
 def test_wrong_observations_are_rejected(saved):
     policy, _ = saved
     with pytest.raises(ValueError, match=r"shape \(batch, 3\)"):
-        policy.sample(np.zeros(3, np.float32))
+        policy.sample(np.zeros(4, np.float32))
     with pytest.raises(ValueError, match="NaN"):
         policy.sample(np.full((2, 3), np.nan, np.float32))
     with pytest.raises(ValueError, match="must be an array"):

@@ -102,9 +102,14 @@ class Policy(nn.Module):
 
     @torch.inference_mode()
     def sample(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
-        """One action per observation in the batch, in the action space's dtype and layout."""
+        """One action per observation in the batch, in the action space's dtype and layout; one unbatched
+        observation (what `env.step` takes back) gets one unbatched action."""
+        single = self._is_unbatched(observations)
+        if single:
+            observations = _add_batch_axis(observations)
         features = self.encoder(self.observation_tensors(observations))
-        return self.from_head(self.head.sample(features, generator))
+        actions = self.from_head(self.head.sample(features, generator))
+        return actions[0] if single else actions
 
     @torch.inference_mode()
     def sample_many(self, observations: Observation, n: int, generator: torch.Generator | None = None) -> np.ndarray:

@@ -70,6 +70,17 @@ def test_sample_many_equals_sample_on_copies_under_a_seed(method, observation_sp
     np.testing.assert_allclose(np.asarray(many, np.float64), np.asarray(copies, np.float64), atol=1e-4)
 
 
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("observation_space", [VECTOR, DICT], ids=["vector", "dict"])
+def test_sample_takes_one_unbatched_observation_as_env_step_gives_it(method, observation_space):
+    policy = stochact.make_policy(method, observation_space, DISCRETE, **SMALL)
+    obs = observations(observation_space, 1)
+    action = policy.sample(first_row(obs), generator=torch.Generator().manual_seed(3))
+    batched = policy.sample(obs, generator=torch.Generator().manual_seed(3))
+    assert action.shape == DISCRETE.shape and DISCRETE.contains(action)
+    np.testing.assert_array_equal(action, batched[0])
+
+
 def test_sample_many_rejects_a_non_positive_count():
     policy = stochact.make_policy("independent", VECTOR, DISCRETE, **SMALL)
     with pytest.raises(ValueError, match="positive"):
