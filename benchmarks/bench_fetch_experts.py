@@ -63,6 +63,8 @@ def run(task: str, episodes: int, controller: str) -> dict:
                 knocked = np.linalg.norm(s.block[:2] - start) > DISTURBED
             if controller == "expert":
                 action = expert.act()
+            elif controller == "joint_per_step":
+                action = expert.sample(1)[0]
             else:
                 action = independent_marginals(expert.sample(DRAWS), rng)
             if task == "FetchPickAndPlace-v4":
@@ -99,7 +101,7 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=["FetchPickAndPlace-v4", "FetchPush-v4"])
     args = parser.parse_args()
     for task in args.tasks:
-        for controller in ("expert", "independent_marginals"):
+        for controller in ("expert", "joint_per_step", "independent_marginals"):
             print(json.dumps(run(task, args.episodes, controller)), flush=True)
 
 

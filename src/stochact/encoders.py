@@ -37,6 +37,10 @@ class EncoderConfig:
     blown up into unit-variance noise that a policy trained on a few hundred samples overfits to."""
     random_shift: int = 0
     """Pixels of random-shift augmentation during training (DrQ uses 4 at 84x84); 0 disables it."""
+    goal_difference: bool = True
+    """For goal-conditioned observations (Gymnasium-Robotics' `desired_goal` and `achieved_goal` keys, same
+    shape), also feed `desired_goal - achieved_goal`: the distance to go, which decides when to stop, is then an
+    input rather than something a small dataset must teach the network to subtract."""
 
     def __post_init__(self) -> None:
         self.trunk_sizes = tuple(int(s) for s in self.trunk_sizes)
@@ -96,6 +100,10 @@ class ImageEncoder(nn.Module):
         return F.relu(self.project(self.conv(x).flatten(1)))
 
 
+GOAL_KEYS = ("desired_goal", "achieved_goal")
+"""The keys of a Gymnasium-Robotics goal env's observation that `EncoderConfig.goal_difference` subtracts."""
+
+
 class ObservationEncoder(nn.Module):
     """Any supported observation -> (B, feature_dim), with vector normalisation held as buffers."""
 
@@ -105,8 +113,13 @@ class ObservationEncoder(nn.Module):
         self.config = config
         self.image_keys = [f.key for f in spec.fields if f.kind == "image"]
         self.vector_keys = [f.key for f in spec.fields if f.kind == "vector"]
+        shapes = {f.key: f.shape for f in spec.fields if f.kind == "vector"}
+        is_goal_env = GOAL_KEYS[0] in shapes and shapes[GOAL_KEYS[0]] == shapes.get(GOAL_KEYS[1])
+        self.goal_keys = GOAL_KEYS if config.goal_difference and is_goal_env else None
         self.images = nn.ModuleDict({str(f.key): ImageEncoder(f.shape, config) for f in spec.fields if f.kind == "image"})
         vector_width = sum(f.shape[0] for f in spec.fields if f.kind == "vector")
+        if self.goal_keys is not None:
+            vector_width += shapes[GOAL_KEYS[0]][0]
         self.register_buffer("obs_mean", torch.zeros(vector_width))
         self.register_buffer("obs_std", torch.ones(vector_width))
         fused = vector_width + config.image_features * len(self.image_keys)
@@ -122,8 +135,11 @@ class ObservationEncoder(nn.Module):
         self.obs_std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 
     def vectors(self, observations: dict[str | None, torch.Tensor]) -> torch.Tensor:
-        """Concatenated raw vector entries, (B, vector_width)."""
+        """Concatenated raw vector entries (and the goal difference), (B, vector_width)."""
         parts = [observations[key] for key in self.vector_keys]
+        if self.goal_keys is not None:
+            desired, achieved = self.goal_keys
+            parts.append(observations[desired] - observations[achieved])
         if not parts:
             batch = len(next(iter(observations.values())))
             return torch.zeros(batch, 0, device=self.obs_mean.device)
