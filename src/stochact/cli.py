@@ -2,6 +2,7 @@
 
     stochact collect stochact/PushPen-v0 --episodes 15 --out runs/pushpen.hdf5
     stochact train runs/pushpen.hdf5 --method autoregressive --out runs/pushpen-ar
+    stochact train runs/pushpen.hdf5 --method autoregressive --out runs/pushpen-ar --resume   # after a kill
     stochact eval runs/pushpen-ar --episodes 50
     stochact analyze runs/pushpen.hdf5 --out runs/pushpen-analysis
     stochact export runs/pushpen.hdf5 --format lerobot --out runs/pushpen-lerobot
@@ -27,6 +28,8 @@ import gymnasium
 import typer
 
 import stochact
+from stochact.checkpoint import BEST, BEST_FILE, DEFAULT_CHECKPOINT_EVERY
+from stochact.validation import ValidationConfig
 
 app = typer.Typer(
     name="stochact",
@@ -132,9 +135,26 @@ def train(
     batch_size: int = typer.Option(64, min=1),
     lr: float = typer.Option(1e-3, min=0.0),
     tensorboard: Optional[Path] = typer.Option(None, help="Also log the training metrics for TensorBoard to this folder."),
+    checkpoint_every: int = typer.Option(
+        DEFAULT_CHECKPOINT_EVERY, min=1, help="Steps between the resumable checkpoints in --out/last."
+    ),
+    resume: bool = typer.Option(
+        False, "--resume", help="Continue the run in --out from its last checkpoint (same dataset and options)."
+    ),
+    val_fraction: float = typer.Option(
+        ValidationConfig.fraction, min=0.0, max=0.99,
+        help="Share of the episodes held out for the validation loss that picks --out/best (0: none held out).",
+    ),
+    val_every: int = typer.Option(ValidationConfig.every, min=1, help="Steps between validation losses."),
+    rollout_every: Optional[int] = typer.Option(
+        None, min=1,
+        help="Also roll the policy out in the dataset's env every N steps; --out/best is then the most successful (slow).",
+    ),
+    rollout_episodes: int = typer.Option(ValidationConfig.rollout_episodes, min=1, help="Episodes per rollout evaluation."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
-    """Train one method on a dataset; writes the checkpoint, metrics.jsonl and task.json to --out."""
+    """Train one method on a dataset; writes the final policy, metrics.jsonl and task.json to --out, the latest
+    checkpoint to --out/last and the best policy by validation to --out/best."""
     from stochact.data.formats import load_dataset
 
     with _one_line_errors():
@@ -146,10 +166,12 @@ def train(
             if importlib.util.find_spec("tensorboard") is None:
                 raise ValueError("--tensorboard needs the tensorboard package: pip install 'stochact[formats]'")
         demos, info = load_dataset(dataset)
+        validation = _validation_config(info.env_args, val_fraction, val_every, rollout_every, rollout_episodes)
         policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
         history = stochact.train(
             policy, demos, steps=steps, batch_size=batch_size, seed=seed, lr=lr, log_path=out / METRICS_FILE,
-            progress=progress, tensorboard_dir=tensorboard,
+            progress=progress, tensorboard_dir=tensorboard, episode_index=info.episode_index(), validation=validation,
+            checkpoint_dir=out, checkpoint_every=checkpoint_every, resume=resume,
         )
         policy.save(out)
         task = {
@@ -160,9 +182,38 @@ def train(
             "method": method,
             "steps": steps,
             "seed": seed,
+            "val_fraction": val_fraction,
         }
-        (out / TASK_FILE).write_text(json.dumps(task, indent=2) + "\n")
-    typer.echo(f"trained {method} for {steps} steps on {len(demos)} samples (final loss {history[-1]['loss']:.4f}); saved to {out}")
+        for folder in (out, out / BEST):
+            if folder.is_dir():
+                (folder / TASK_FILE).write_text(json.dumps(task, indent=2) + "\n")
+    best = f"; best by {_best_summary(out / BEST)}" if (out / BEST).is_dir() else ""
+    typer.echo(
+        f"trained {method} for {steps} steps on {len(demos)} samples (final loss {history[-1]['loss']:.4f}); "
+        f"saved to {out}{best}"
+    )
+
+
+def _validation_config(
+    env_args: dict[str, Any], fraction: float, every: int, rollout_every: int | None, rollout_episodes: int
+) -> ValidationConfig | None:
+    if fraction == 0 and rollout_every is None:
+        return None
+    rollouts = {}
+    if rollout_every is not None:
+        if not env_args.get("env_name"):
+            raise ValueError("--rollout-every needs a dataset that names its environment; this one names none")
+        rollouts = dict(
+            rollout_env=env_args["env_name"], rollout_env_kwargs=env_args.get("env_kwargs") or {},
+            rollout_every=rollout_every, rollout_episodes=rollout_episodes,
+        )
+    return ValidationConfig(fraction=fraction, every=every, **rollouts)
+
+
+def _best_summary(directory: Path) -> str:
+    best = json.loads((directory / BEST_FILE).read_text())
+    scores = ", ".join(f"{name} {best[name]:.4g}" for name in ("val_success", "val_loss") if name in best)
+    return f"{best['criterion']}: step {best['step']} ({scores}) in {directory}"
 
 
 def read_task(directory: Path) -> dict[str, Any]:

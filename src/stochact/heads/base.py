@@ -71,6 +71,15 @@ class Head(nn.Module, abc.ABC):
         """log p(a | o) per row, (B,), where the head makes it tractable."""
         raise NotImplementedError(f"the {type(self).__name__} has no tractable log-likelihood")
 
+    def validation_loss(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor | None:
+        """Mean score on held-out (B, D) actions that model selection minimises: the negative log-likelihood where
+        the head makes it tractable, else its training loss as at the end of training. None where neither measures
+        the fit (a GAN's losses score its discriminator)."""
+        try:
+            return -self.log_prob(features, actions).mean()
+        except NotImplementedError:
+            return self.loss(features, actions, progress=1.0)[0]
+
     def mixture_parameters(
         self, features: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
     ) -> dict[int, torch.Tensor]:

@@ -87,6 +87,9 @@ class GanHead(Head):
             [p.argmax(-1).float() if d.kind == "categorical" else p[:, 0] for d, p in zip(self.spec.dims, parts)], dim=1
         )
 
+    def validation_loss(self, features, actions):
+        return None
+
     def configure_optimizers(self, policy, lr):
         cfg = self.config
         generator_params = list(policy.encoder.parameters()) + list(self.generator.parameters())

@@ -1,0 +1,94 @@
+"""A training run killed with SIGKILL and resumed ends bit-identical to one that was never interrupted."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+import stochact
+from stochact import checkpoint
+from stochact.cli import app
+from stochact.data.collect import collect
+from tests.gridworld import make_grid_expert
+
+ROOT = Path(__file__).resolve().parents[1]
+STEPS, EVERY, KILL_AT = 200, 50, 130
+TRAIN = ("--steps", STEPS, "--checkpoint-every", EVERY, "--val-every", 40, "--no-progress")
+
+# Runs `stochact ARGS` in a fresh process that SIGKILLs itself before its (KILL_AT + 1)-th training step: a
+# deterministic stand-in for a kill from outside, between two checkpoints.
+DOOMED_RUN = """
+import os, signal, sys
+import stochact
+from stochact.cli import app
+
+kill_at, make_policy = int(sys.argv[1]), stochact.make_policy
+
+def make_doomed_policy(*args, **kwargs):
+    policy = make_policy(*args, **kwargs)
+    step, calls = policy.head.training_step, []
+    def training_step(*a, **k):
+        calls.append(1)
+        if len(calls) > kill_at:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return step(*a, **k)
+    policy.head.training_step = training_step
+    return policy
+
+stochact.make_policy = make_doomed_policy
+app(sys.argv[2:], prog_name="stochact")
+"""
+
+
+def _train(*args) -> "object":
+    return CliRunner().invoke(app, ["train", *map(str, args)], catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("resume") / "grid.hdf5"
+    collect("tests.gridworld:GridWorld-v0", 12, out=path, env_kwargs={"continuous": True}, expert_fn=make_grid_expert,
+            progress=False)
+    return path
+
+
+# wgan shares gan's two optimisers and differs only in its critic's loss; its 5 critic steps would triple the time.
+RESUMED_METHODS = [m for m in stochact.methods() if m != "wgan"]
+
+
+@pytest.mark.parametrize("method", RESUMED_METHODS)
+def test_killed_and_resumed_run_matches_an_uninterrupted_one(method, dataset, tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT)]),
+           "OMP_NUM_THREADS": str(torch.get_num_threads())}
+    killed = subprocess.run(
+        [sys.executable, "-c", DOOMED_RUN, str(KILL_AT), "train", str(dataset), "-m", method, "--out", str(tmp_path / "a"),
+         *map(str, TRAIN)],
+        env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert json.loads((tmp_path / "a" / "last" / checkpoint.PROGRESS_FILE).read_text())["step"] == KILL_AT // EVERY * EVERY
+
+    result = _train(dataset, "-m", method, "--out", tmp_path / "a", *TRAIN, "--resume")
+    assert result.exit_code == 0, result.output
+    reference = _train(dataset, "-m", method, "--out", tmp_path / "b", *TRAIN)
+    assert reference.exit_code == 0, reference.output
+
+    for name in ("model.safetensors", "last/model.safetensors", "last/training.pt"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    resumed_log, reference_log = ((tmp_path / run / "metrics.jsonl").read_text().splitlines() for run in "ab")
+    strip = lambda lines: [{k: v for k, v in json.loads(line).items() if k != "samples_per_s"} for line in lines]
+    assert strip(resumed_log) == strip(reference_log)
+    losses = {r["step"]: r["val_loss"] for r in map(json.loads, resumed_log) if "val_loss" in r}
+    assert (tmp_path / "a" / "best").exists() == bool(losses)  # a GAN has no validation loss, so no best checkpoint
+    if losses:
+        assert (tmp_path / "a" / "best" / "best.json").read_text() == (tmp_path / "b" / "best" / "best.json").read_text()
+        best = json.loads((tmp_path / "a" / "best" / "best.json").read_text())
+        assert best["val_loss"] == min(losses.values()) == losses[best["step"]]
