@@ -2,10 +2,12 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
+from stochact import checkpoint
 from stochact.cli import app
-from stochact.reproduce import ReproduceConfig, cell_dir, plan, run
+from stochact.reproduce import ReproduceConfig, cell_dir, finished, load_cell, plan, run, trained_steps
 
 TINY = dict(tasks=("DriveStraight",), methods=("independent", "autoregressive"), seeds=1, episodes=2, steps=20, workers=1)
 
@@ -55,3 +57,28 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path):
     blocker.write_text("")
     result = runner.invoke(app, ["reproduce", "--quick", "--out", str(blocker / "sub")])
     assert result.exit_code == 1 and "cannot write to output folder" in result.output
+
+
+def test_a_cell_interrupted_mid_training_resumes_from_its_checkpoint(tmp_path, monkeypatch):
+    config = dict(TINY, methods=("autoregressive",), checkpoint_every=5)
+    save = checkpoint.save
+
+    def save_then_die(run_dir, *args):
+        save(run_dir, *args)
+        if checkpoint.saved_step(run_dir) == 10:
+            raise KeyboardInterrupt  # stands in for a kill right after the step-10 checkpoint
+
+    monkeypatch.setattr(checkpoint, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        run(ReproduceConfig(**config, out=tmp_path / "a"), log=lambda _: None)
+    monkeypatch.setattr(checkpoint, "save", save)
+    cell = plan(ReproduceConfig(**config, out=tmp_path / "a"))[0]
+    assert not finished(tmp_path / "a", cell) and trained_steps(tmp_path / "a", cell) == 10
+
+    logs: list[str] = []
+    run(ReproduceConfig(**config, out=tmp_path / "a"), log=logs.append)
+    assert any("resuming from its training checkpoint at step 10 of 20" in line for line in logs)
+    run(ReproduceConfig(**config, out=tmp_path / "b"), log=lambda _: None)
+    resumed, reference = (cell_dir(tmp_path / run_name, cell) / "policy" / "model.safetensors" for run_name in "ab")
+    assert resumed.read_bytes() == reference.read_bytes()
+    assert load_cell(tmp_path / "a", cell)["success_rate"] == load_cell(tmp_path / "b", cell)["success_rate"]

@@ -92,3 +92,33 @@ def test_killed_and_resumed_run_matches_an_uninterrupted_one(method, dataset, tm
         assert (tmp_path / "a" / "best" / "best.json").read_text() == (tmp_path / "b" / "best" / "best.json").read_text()
         best = json.loads((tmp_path / "a" / "best" / "best.json").read_text())
         assert best["val_loss"] == min(losses.values()) == losses[best["step"]]
+
+
+def _one_line_error(result) -> str:
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and lines[0].startswith("error: "), result.output
+    return lines[0]
+
+
+def test_resuming_what_cannot_be_resumed_is_a_one_line_error(dataset, tmp_path):
+    run = tmp_path / "run"
+    assert "nothing to resume" in _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--resume"))
+    assert _train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--no-progress").exit_code == 0
+    assert "already finished its 20 steps" in _one_line_error(
+        _train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--resume")
+    )
+    message = _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--lr", 0.01, "--resume"))
+    assert "different settings (lr: 0.001 -> 0.01)" in message
+
+
+def test_too_few_episodes_to_hold_one_out(tmp_path):
+    collect("tests.gridworld:GridWorld-v0", 1, out=tmp_path / "one.hdf5", expert_fn=make_grid_expert, progress=False)
+    args = (tmp_path / "one.hdf5", "-m", "independent", "--out", tmp_path / "run", "--steps", 5, "--no-progress")
+    assert "holds out 1 of 1 episode(s)" in _one_line_error(_train(*args))
+    assert _train(*args, "--val-fraction", 0).exit_code == 0
+
+
+def test_python_dash_m_runs_the_command():
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    result = subprocess.run([sys.executable, "-m", "stochact", "train", "--help"], env=env, capture_output=True, text=True)
+    assert result.returncode == 0 and "Usage: stochact train" in result.stdout and "--resume" in result.stdout

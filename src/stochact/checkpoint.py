@@ -29,8 +29,9 @@ import torch
 from stochact.policy import Policy, load_policy
 
 DEFAULT_CHECKPOINT_EVERY = 500
-"""Steps between checkpoints: on the vector tasks a checkpoint costs about as much as a few training steps, so
-500 keeps the overhead near 1% (benchmarks/bench_checkpoint.py) and a kill loses at most a minute of CPU training."""
+"""Steps between checkpoints. With the default networks one costs about 16-19 ms, one or two CPU training steps of a
+vector task (benchmarks/bench_checkpoint.py), so 500 keeps the overhead under 0.3% on CPU and under 5% for steps
+down to 0.8 ms (a GPU), while a kill loses at most 500 steps."""
 LAST, BEST = "last", "best"
 STATE_FILE = "training.pt"
 PROGRESS_FILE = "training.json"
@@ -56,10 +57,11 @@ def run_key(policy: Policy, **settings: Any) -> dict[str, Any]:
     return json.loads(json.dumps({"policy": config, **settings}))
 
 
-def has_checkpoint(run_dir: str | os.PathLike) -> bool:
-    run_dir = Path(run_dir)
-    _recover(run_dir / LAST)
-    return (run_dir / LAST / PROGRESS_FILE).is_file()
+def saved_step(run_dir: str | os.PathLike) -> int | None:
+    """Steps done at the run's last checkpoint; None without one."""
+    path = Path(run_dir) / LAST / PROGRESS_FILE
+    _recover(path.parent)
+    return json.loads(path.read_text())["step"] if path.is_file() else None
 
 
 def clear(run_dir: str | os.PathLike) -> None:
@@ -110,7 +112,7 @@ def restore(
 ) -> Progress:
     """Load `last` into the policy, optimisers and RNGs; a missing, finished or different run is a ValueError."""
     directory = run_dir / LAST
-    if not has_checkpoint(run_dir):
+    if saved_step(run_dir) is None:
         raise ValueError(f"nothing to resume in {run_dir}: no checkpoint there (train without --resume)")
     record = json.loads((directory / PROGRESS_FILE).read_text())
     if record.get("format") != CHECKPOINT_FORMAT:

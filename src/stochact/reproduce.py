@@ -4,7 +4,9 @@ For every task it collects the paper's number of demonstrations (10 for the car,
 set of episode seeds per training seed, trains each method, evaluates it on held-out episode seeds, and writes a
 report folder laid out like the paper's tables, with our 95% intervals beside the paper's figures. Finished cells
 are kept on disk (`cells/<task>/<method>/seed<k>/`) with the configuration that produced them, so a rerun with the
-same configuration resumes instead of recomputing.
+same configuration resumes instead of recomputing; a cell interrupted mid-training continues from its last
+training checkpoint (`cells/.../training/`, see `stochact.checkpoint`), one killed during evaluation keeps its
+trained policy.
 
 The arm tasks run in `obs_mode="state"` by default (object poses instead of the 150x150 camera image): the image
 CNNs need about 20x the training compute, which does not fit the 30-minute budget on two CPU cores.
@@ -24,6 +26,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+
+from stochact.checkpoint import DEFAULT_CHECKPOINT_EVERY, LAST, saved_step
 
 PaperMetric = Literal["success", "time"]
 
@@ -103,6 +107,8 @@ class ReproduceConfig:
     arm_obs: Literal["state", "image"] = "state"
     fidelity: bool = True
     """Measure the joint distance to the demonstrator on visited states (skipped in quick mode)."""
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    """Steps between a cell's training checkpoints (where an interrupted cell resumes); not part of a cell's key."""
 
     def __post_init__(self) -> None:
         from stochact import methods
@@ -119,6 +125,8 @@ class ReproduceConfig:
             raise ValueError(
                 f"need seeds, episodes, steps >= 1 and workers >= 0; got {self.seeds}, {self.episodes}, {self.steps}, {self.workers}"
             )
+        if self.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every must be >= 1 steps, got {self.checkpoint_every}")
         if self.arm_obs not in ("state", "image"):
             raise ValueError(f"arm_obs must be 'state' or 'image', got {self.arm_obs!r}")
         if self.quick:
@@ -213,8 +221,22 @@ def finished(out: Path, cell: Cell) -> bool:
     return key_path.is_file() and eval_path.is_file() and json.loads(key_path.read_text()) == _json(cell.key())
 
 
-def run_cell(out: Path, cell: Cell, dataset: Path) -> dict[str, Any]:
-    """Train and evaluate one cell; writes policy/, metrics.jsonl, eval.json and cell.json (last, as the marker)."""
+def training_dir(out: Path, cell: Cell) -> Path:
+    """The cell's training checkpoints, with the cell.json of the configuration that started them."""
+    return cell_dir(out, cell) / "training"
+
+
+def trained_steps(out: Path, cell: Cell) -> int | None:
+    """Steps of this cell's configuration already trained and checkpointed; None if none are."""
+    started = training_dir(out, cell) / "cell.json"
+    if not started.is_file() or json.loads(started.read_text()) != _json(cell.key()):
+        return None
+    return saved_step(training_dir(out, cell))
+
+
+def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY) -> dict[str, Any]:
+    """Train (or resume training) and evaluate one cell; writes training/, policy/, metrics.jsonl, eval.json and
+    cell.json (last, as the marker). `train_seconds` counts this call's training only."""
     import torch
 
     import stochact
@@ -222,13 +244,23 @@ def run_cell(out: Path, cell: Cell, dataset: Path) -> dict[str, Any]:
     from stochact.evaluate import FidelityConfig, evaluate
 
     torch.set_num_threads(1)
-    directory = cell_dir(out, cell)
+    directory, training = cell_dir(out, cell), training_dir(out, cell)
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "cell.json").unlink(missing_ok=True)
+    done = trained_steps(out, cell)
+    if done is None:
+        training.mkdir(exist_ok=True)
+        (training / "cell.json").write_text(json.dumps(cell.key(), indent=2))
     start = time.perf_counter()
     demos, info = load_demonstrations(dataset)
-    policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, **cell.policy_kwargs)
-    stochact.train(policy, demos, steps=cell.steps, seed=cell.seed, log_path=directory / "metrics.jsonl", progress=False)
+    if done == cell.steps:
+        policy = stochact.load_policy(training / LAST)
+    else:
+        policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, **cell.policy_kwargs)
+        stochact.train(
+            policy, demos, steps=cell.steps, seed=cell.seed, log_path=directory / "metrics.jsonl", progress=False,
+            checkpoint_dir=training, checkpoint_every=checkpoint_every, resume=done is not None,
+        )
     train_s = time.perf_counter() - start
     policy.save(directory / "policy")
     result = evaluate(
@@ -286,14 +318,17 @@ def run(config: ReproduceConfig, log=print) -> dict[str, Any]:
             f"({record['seconds']:.0f} s) | elapsed {_format_duration(time.perf_counter() - start)}, ETA {_format_duration(eta)}"
         )
 
+    for cell in todo:
+        if (done := trained_steps(out, cell)) is not None:
+            log(f"{cell.name}: resuming from its training checkpoint at step {done} of {cell.steps}")
     if workers == 1 or len(todo) <= 1:
         for cell in todo:
             log(f"running {cell.name}")
-            progress(cell, run_cell(out, cell, datasets[(cell.task, cell.seed)]))
+            progress(cell, run_cell(out, cell, datasets[(cell.task, cell.seed)], config.checkpoint_every))
     else:
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = {pool.submit(run_cell, out, c, datasets[(c.task, c.seed)]): c for c in todo}
+            futures = {pool.submit(run_cell, out, c, datasets[(c.task, c.seed)], config.checkpoint_every): c for c in todo}
             log(f"running {len(todo)} cells on {workers} processes")
             for future in concurrent.futures.as_completed(futures):
                 progress(futures[future], future.result())
