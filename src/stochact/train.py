@@ -2,7 +2,9 @@
 
 Methods differ only inside `Head.training_step` (a GAN owns two optimisers there); nothing here knows which
 method it trains. Checkpoints and resuming live in `stochact.checkpoint`, held-out validation and the choice of the
-best checkpoint in `stochact.validation`.
+best checkpoint in `stochact.validation`. The batches come from memory or, for a `StreamingDemonstrations`, from
+loader workers reading the file; under torchrun each process trains on its share of every batch
+(`stochact.distributed`).
 """
 
 from __future__ import annotations
@@ -13,21 +15,25 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from stochact import checkpoint
+from stochact import checkpoint, distributed
 from stochact.checkpoint import DEFAULT_CHECKPOINT_EVERY
+from stochact.data.batches import GlobalBatches
 from stochact.data.demonstrations import Demonstrations
+from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, streamed_batches
+from stochact.heads.base import Batch
 from stochact.policy import Policy
 from stochact.validation import ValidationConfig, Validator, split_episodes
 
 
 def train(
     policy: Policy,
-    demos: Demonstrations,
+    demos: Demonstrations | StreamingDemonstrations,
     steps: int = 2000,
     batch_size: int = 64,
     seed: int = 0,
@@ -44,19 +50,24 @@ def train(
     checkpoint_dir: str | os.PathLike | None = None,
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
     resume: bool = False,
+    streaming: StreamingConfig = StreamingConfig(),
 ) -> list[dict[str, float]]:
     """Fit `policy` to `demos` with Adam; returns the logged metrics (also written as JSONL to `log_path`).
 
-    Deterministic on CPU for a given seed. Normalisation statistics are recomputed from the training rows first.
-    Gradients are clipped to `max_grad_norm` (None: no clipping), which keeps rare extreme batches from undoing
-    training.
+    Deterministic on CPU for a given seed, streamed or not. Normalisation statistics are recomputed from the
+    training rows first. Gradients are clipped to `max_grad_norm` (None: no clipping), which keeps rare extreme
+    batches from undoing training.
 
     `validation` holds out whole episodes (`episode_index`: each row's episode, `DatasetInfo.episode_index()`) and
     logs `val_loss` (and `val_success` with rollouts) in the step's record; see `stochact.validation`. None (the
     default here; the CLI's default holds out 10%) trains on every row. With `checkpoint_dir`, the run writes
     `checkpoint_dir/last/` every `checkpoint_every` steps and at the end, and `checkpoint_dir/best/` whenever
     validation finds a better policy (layout in `stochact.checkpoint`); `resume=True` continues from `last/`.
-    A GAN has no validation loss, so without rollouts it gets no `best/`.
+    A GAN has no validation loss, so without rollouts it gets no `best/`. A streamed dataset's held-out episodes
+    are read into memory for validation.
+
+    Under torchrun `batch_size` is the global batch, split between the processes; only rank 0 logs and writes
+    checkpoints, and every process returns the metrics averaged over processes.
     """
     if max_grad_norm is not None and max_grad_norm <= 0:
         raise ValueError(f"max_grad_norm must be positive or None, got {max_grad_norm}")
@@ -67,29 +78,28 @@ def train(
         )
     if resume and checkpoint_dir is None:
         raise ValueError("resume=True needs the checkpoint_dir to resume from")
+    device = device or distributed.device()
     if device is not None:
         policy.to(device)
-    observations = policy.observation_tensors(demos.observations)
-    raw_actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
-    num_observations = len(next(iter(observations.values())))
-    if len(raw_actions) != num_observations:
-        raise ValueError(f"demonstrations have {num_observations} observations but {len(raw_actions)} actions")
-    held_out = np.arange(0)
+    rows, held_out = None, np.arange(0)
     if validation is not None:
-        if episode_index is None or len(episode_index) != num_observations:
-            raise ValueError(f"validation holds out whole episodes: pass episode_index, one episode per row ({num_observations})")
+        if episode_index is None or len(episode_index) != len(demos):
+            raise ValueError(f"validation holds out whole episodes: pass episode_index, one episode per row ({len(demos)})")
         rows, held_out = split_episodes(np.asarray(episode_index), validation.fraction, seed)
-        observations, val_observations = _rows(observations, rows), _rows(observations, held_out)
-        raw_actions, val_raw_actions = raw_actions[rows], raw_actions[held_out]
-    policy.fit_normalization(observations, raw_actions)
-    actions = policy.to_head(raw_actions)
+    if isinstance(demos, StreamingDemonstrations):
+        data: _InMemory | _Streamed = _Streamed(policy, demos, rows, streaming)
+    else:
+        data = _InMemory(policy, demos, rows)
     validator = None
     if validation is not None:
-        validator = Validator(validation, policy, val_observations, policy.to_head(val_raw_actions), steps)
+        val_observations, val_actions = data.rows(held_out)
+        validator = Validator(validation, policy, val_observations, policy.to_head(val_actions), steps)
+    distributed.broadcast_module(policy)
 
-    torch.manual_seed(seed)
+    torch.manual_seed(seed + distributed.rank())  # each process its own noise, as rows of one batch get their own
     batches = torch.Generator().manual_seed(seed)
     optimizers = policy.head.configure_optimizers(policy, lr)
+    main = distributed.is_main()
     run_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
     settings = checkpoint.run_key(
         policy, steps=steps, batch_size=batch_size, seed=seed, lr=lr, max_grad_norm=max_grad_norm,
@@ -101,37 +111,46 @@ def train(
         done = checkpoint.restore(run_dir, policy, optimizers, batches, settings, steps)
         if validator is not None:
             validator.best = done.best
-    elif run_dir is not None:
+    elif run_dir is not None and main:
         checkpoint.clear(run_dir)
     history = done.history
     log_file = None
-    if log_path is not None:
+    if log_path is not None and main:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         log_file = open(log_path, "w")
         log_file.writelines(json.dumps(record) + "\n" for record in history)
     writer = None
-    if tensorboard_dir is not None:
+    if tensorboard_dir is not None and main:
         from torch.utils.tensorboard import SummaryWriter  # optional dependency: pip install tensorboard
 
         writer = SummaryWriter(str(tensorboard_dir), purge_step=done.step or None)
 
+    # The loader reads ahead from a copy of the batch generator; `batches` itself advances one draw per step
+    # trained, so that a checkpoint resumes at the next batch.
+    sampler = GlobalBatches(
+        data.num_samples, batch_size, steps - done.step, torch.Generator().set_state(batches.get_state()),
+        distributed.rank(), distributed.world_size(), data.window,
+    )
+    source = data.batches(sampler)
     policy.train()
     start = time.perf_counter()
     try:
-        bar = tqdm(range(done.step, steps), desc=f"train {policy.method}", disable=not progress, leave=False)
-        for step in bar:
-            index = torch.randint(len(actions), (batch_size,), generator=batches).to(policy.device)
-            batch = {key: value[index] for key, value in observations.items()}
+        bar = tqdm(range(done.step, steps), desc=f"train {policy.method}", disable=not (progress and main), leave=False)
+        for step, (batch, batch_actions) in zip(bar, source):
+            sampler.draw(batches)
             metrics = policy.head.training_step(
-                policy, batch, actions[index], optimizers, step / steps, max_grad_norm=max_grad_norm
+                policy, batch, policy.to_head(batch_actions), optimizers, step / steps, max_grad_norm=max_grad_norm
             )
+            if step == done.step:
+                distributed.check_in_sync(policy)
             validated = validator is not None and validator.due(step)
             if validated:
                 val_metrics, improved = validator.measure(step)
                 metrics = {**metrics, **val_metrics}
-                if improved and run_dir is not None:
+                if improved and run_dir is not None and main:
                     checkpoint.save_best(run_dir, policy, validator.best)
             if step % log_every == 0 or step == steps - 1 or validated:
+                metrics = distributed.mean_metrics(metrics)
                 elapsed = time.perf_counter() - start
                 record = {"step": step, **metrics, "samples_per_s": (step + 1 - done.step) * batch_size / max(elapsed, 1e-9)}
                 history.append(record)
@@ -143,10 +162,11 @@ def train(
                     for name, value in record.items():
                         if name != "step":
                             writer.add_scalar(f"train/{name}", value, step)
-            if run_dir is not None and ((step + 1) % checkpoint_every == 0 or step == steps - 1):
+            if run_dir is not None and main and ((step + 1) % checkpoint_every == 0 or step == steps - 1):
                 best = validator.best if validator is not None else None
                 checkpoint.save(run_dir, policy, optimizers, batches, checkpoint.Progress(step + 1, history, best), settings)
     finally:
+        source.close()
         policy.eval()
         if log_file is not None:
             log_file.close()
@@ -155,12 +175,59 @@ def train(
     return history
 
 
-def _rows(observations: dict[str | None, torch.Tensor], rows: np.ndarray) -> dict[str | None, torch.Tensor]:
-    index = torch.as_tensor(rows, device=next(iter(observations.values())).device)
-    return {key: value[index] for key, value in observations.items()}
+class _InMemory:
+    """The training rows as tensors on the policy's device; fits the normalisation on them."""
+
+    window = 1
+
+    def __init__(self, policy: Policy, demos: Demonstrations, rows: np.ndarray | None):
+        self.observations = policy.observation_tensors(demos.observations)
+        self.actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
+        num_observations = len(next(iter(self.observations.values())))
+        if len(self.actions) != num_observations:
+            raise ValueError(f"demonstrations have {num_observations} observations but {len(self.actions)} actions")
+        self.training = (self.observations, self.actions) if rows is None else self.rows(rows)
+        self.num_samples = len(self.training[1])
+        policy.fit_normalization(*self.training)
+
+    def rows(self, rows: np.ndarray) -> tuple[Batch, torch.Tensor]:
+        """Observations and model-layout actions of `rows` (dataset row numbers)."""
+        index = torch.as_tensor(rows, device=self.actions.device)
+        return {key: value[index] for key, value in self.observations.items()}, self.actions[index]
+
+    def batches(self, sampler: GlobalBatches) -> Iterator[tuple[Batch, torch.Tensor]]:
+        observations, actions = self.training
+        for index in sampler:
+            index = index.to(actions.device)
+            yield {key: value[index] for key, value in observations.items()}, actions[index]
 
 
-def _fingerprint(demos: Demonstrations, held_out: np.ndarray) -> dict[str, object]:
+class _Streamed:
+    """A streamed dataset's training rows; fits the normalisation on what is in memory (images need none)."""
+
+    def __init__(self, policy: Policy, demos: StreamingDemonstrations, rows: np.ndarray | None, config: StreamingConfig):
+        self.policy, self.demos, self.config = policy, demos, config
+        self.window = config.window
+        self.training_rows = torch.arange(len(demos)) if rows is None else torch.as_tensor(rows)
+        self.num_samples = len(self.training_rows)
+        vectors = {key: torch.as_tensor(values[self.training_rows], device=policy.device)
+                   for key, values in demos.vector_observations().items()}
+        actions = policy.action_spec.to_model(demos.actions[self.training_rows])
+        policy.fit_normalization(vectors, torch.as_tensor(actions, device=policy.device))
+
+    def rows(self, rows: np.ndarray) -> tuple[Batch, torch.Tensor]:
+        """Observations (read from the file) and model-layout actions of `rows` (dataset row numbers)."""
+        observations, actions = self.demos[torch.as_tensor(rows)]
+        to_model = self.policy.action_spec.to_model(actions)
+        return self.policy.observation_tensors(observations), torch.as_tensor(to_model, device=self.policy.device)
+
+    def batches(self, sampler: GlobalBatches) -> Iterator[tuple[Batch, torch.Tensor]]:
+        dataset_rows = (self.training_rows[index] for index in sampler)
+        policy = self.policy
+        return streamed_batches(self.demos, policy.obs_spec, policy.action_spec, dataset_rows, self.config, policy.device)
+
+
+def _fingerprint(demos: Demonstrations | StreamingDemonstrations, held_out: np.ndarray) -> dict[str, object]:
     """Enough of the data to tell a resumed run it is being fed another dataset (or another split)."""
     digest = hashlib.sha256(np.ascontiguousarray(demos.actions).tobytes())
     digest.update(np.ascontiguousarray(held_out).tobytes())

@@ -158,7 +158,7 @@ class DemoWriter:
         group = self._file.create_group(_PARTIAL_NAME)
         obs_group = group.create_group("obs")
         for key, values in obs.items():
-            if values.dtype == np.uint8 and values.ndim == 4:  # images (T, H, W, C): one chunk per frame
+            if is_image(values):  # one chunk per frame
                 obs_group.create_dataset(key, data=values, chunks=(1, *values.shape[1:]), **_IMAGE_COMPRESSION)
             else:
                 obs_group.create_dataset(key, data=values)
@@ -305,6 +305,20 @@ def load_demonstrations(
     Spaces come from the file's stored spaces; else from the env (`gymnasium.make(env_name, **env_kwargs)`,
     when `use_env` and it is importable); else they are inferred from the data (see docs/dataset-format.md).
     """
+    observations, actions, info = read_dataset(path, filter_key=filter_key, use_env=use_env)
+    if not isinstance(info.observation_space, spaces.Dict):
+        observations = next(iter(observations.values()))
+    return Demonstrations(observations, actions), info
+
+
+def read_dataset(
+    path: str | os.PathLike, *, filter_key: str | None = None, use_env: bool = True, images: bool = True
+) -> tuple[dict[str, np.ndarray], np.ndarray, DatasetInfo]:
+    """`load_demonstrations`' flat arrays as {obs key: array}, actions and info.
+
+    With `images=False` image keys (uint8 (T, H, W, C)) are left in the file, each an empty (0, H, W, C) array
+    here, for a reader that streams them (`stochact.data.streaming`).
+    """
     path = Path(path)
     with _open_hdf5(path, "r") as file:
         if "data" not in file:
@@ -321,7 +335,7 @@ def load_demonstrations(
         if not names:
             raise ValueError(f"{path} holds no complete demos under data/ (expected groups demo_0, demo_1, ...)")
         try:
-            observations, actions, episodes = _read_demos(data, names)
+            observations, actions, episodes = _read_demos(data, names, images)
         except (KeyError, OSError) as err:
             raise ValueError(f"{path} is damaged or incomplete: {err}") from None
         stored_spaces = (data.attrs.get("observation_space"), data.attrs.get("action_space"))
@@ -333,14 +347,12 @@ def load_demonstrations(
     if not isinstance(obs_space, spaces.Dict):
         if len(observations) != 1:
             raise ValueError(f"{path}: observation space {obs_space} is not a Dict but obs/ holds {list(observations)}")
-        observations = next(iter(observations.values()))
     elif set(observations) != set(obs_space.spaces):
         raise ValueError(
             f"{path}: obs/ keys {sorted(observations)} do not match the observation space's {sorted(obs_space.spaces)}"
         )
     actions = _cast_actions(actions, action_space, path)
-    info = DatasetInfo.from_env_args(path, env_args, obs_space, action_space, spaces_from, episodes)
-    return Demonstrations(observations, actions), info
+    return observations, actions, DatasetInfo.from_env_args(path, env_args, obs_space, action_space, spaces_from, episodes)
 
 
 def _open_hdf5(path: Path, mode: str) -> h5py.File:
@@ -384,7 +396,12 @@ def _attr(attrs: h5py.AttributeManager, key: str, kind: type) -> Any:
     return kind(value.item() if isinstance(value, np.generic) else value)
 
 
-def _read_demos(data: h5py.Group, names: list[str]):
+def is_image(dataset: h5py.Dataset | np.ndarray) -> bool:
+    """Whether an obs/ entry holds images (uint8 (T, H, W, C)), as the writer chunks and compresses them."""
+    return dataset.dtype == np.uint8 and dataset.ndim == 4
+
+
+def _read_demos(data: h5py.Group, names: list[str], images: bool = True):
     obs_parts: dict[str, list[np.ndarray]] = {}
     action_parts: list[np.ndarray] = []
     episodes: list[EpisodeInfo] = []
@@ -405,10 +422,10 @@ def _read_demos(data: h5py.Group, names: list[str]):
         elif demo_keys != keys:
             raise ValueError(f"{name} has obs keys {demo_keys}, but earlier demos have {keys}")
         for key in keys:
-            values = demo["obs"][key][()]
+            values = demo["obs"][key]
             if len(values) != length:
                 raise ValueError(f"{name}/obs/{key} has {len(values)} steps but {name}/actions has {length}")
-            obs_parts.setdefault(key, []).append(values)
+            obs_parts.setdefault(key, []).append(values[()] if images or not is_image(values) else values[:0])
         action_parts.append(actions)
         attrs = demo.attrs
         episodes.append(

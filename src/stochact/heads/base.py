@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import torch
 from torch import nn
 
+from stochact import distributed
 from stochact.spaces import ActionSpec
 
 if TYPE_CHECKING:
@@ -107,15 +108,20 @@ class Head(nn.Module, abc.ABC):
         optimizer = optimizers["policy"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        metrics = {**metrics, **clip_gradients(optimizer, max_grad_norm)}
+        metrics = {**metrics, **average_and_clip_gradients(optimizer, max_grad_norm)}
         optimizer.step()
         return {"loss": loss.item(), **metrics}
 
 
-def clip_gradients(optimizer: torch.optim.Optimizer, max_grad_norm: float | None) -> dict[str, float]:
-    """Clip the gradient norm of `optimizer`'s parameters: one batch with an extreme likelihood (a narrow mixture
-    component meeting an off-atom target) should not undo the steps before it. Returns the norm before clipping."""
+def average_and_clip_gradients(optimizer: torch.optim.Optimizer, max_grad_norm: float | None) -> dict[str, float]:
+    """Ready `optimizer`'s gradients for its step; every head calls this between backward and `optimizer.step()`.
+
+    Under torchrun the gradients are first averaged over processes (`stochact.distributed`), so clipping sees the
+    global batch's. Clipping the norm keeps one batch with an extreme likelihood (a narrow mixture component meeting
+    an off-atom target) from undoing the steps before it. Returns the norm before clipping.
+    """
+    params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+    distributed.average_gradients(params)
     if max_grad_norm is None:
         return {}
-    params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
     return {"grad_norm": float(torch.nn.utils.clip_grad_norm_(params, max_grad_norm))}

@@ -14,7 +14,7 @@ import torch
 from torch.nn import functional as F
 
 from stochact.encoders import mlp
-from stochact.heads.base import Batch, Head, HeadConfig, clip_gradients
+from stochact.heads.base import Batch, Head, HeadConfig, average_and_clip_gradients
 from stochact.heads.distributions import encode_actions, encoding_width, gumbel, normal
 from stochact.spaces import ActionSpec
 
@@ -119,12 +119,12 @@ class GanHead(Head):
             d_loss, metrics = self.discriminator_loss(frozen, real, fake)
             optimizers["discriminator"].zero_grad(set_to_none=True)
             d_loss.backward()
-            clip_gradients(optimizers["discriminator"], max_grad_norm)
+            average_and_clip_gradients(optimizers["discriminator"], max_grad_norm)
             optimizers["discriminator"].step()
         g_loss = self.generator_loss(frozen, self._generate(features, train=True))
         optimizers["generator"].zero_grad(set_to_none=True)
         g_loss.backward()
-        clip_gradients(optimizers["generator"], max_grad_norm)
+        average_and_clip_gradients(optimizers["generator"], max_grad_norm)
         optimizers["generator"].step()
         # The discriminator's gradients from the generator step are discarded by its next zero_grad.
         return {"loss": g_loss.item(), "d_loss": d_loss.item(), "g_loss": g_loss.item(), **metrics}

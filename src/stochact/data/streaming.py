@@ -1,0 +1,215 @@
+"""Demonstrations whose images stay in the HDF5 file and are read batch by batch: datasets larger than memory.
+
+Images (uint8 (T, H, W, C), nearly all of an image dataset's bytes) are read by `DataLoader` worker processes
+ahead of each training step, and stay uint8 until the model's first layer. Everything else is held in memory:
+actions and low-dimensional observations (a few numbers per sample) are what the normalisation statistics and
+action bins are fitted on, so a streamed dataset trains exactly like the same dataset loaded whole.
+
+Reads are sorted within a batch (HDF5 then moves forward through the file) and a sample drawn twice is read once.
+Each process opens its own h5py handle on its first read and never hands it on: an HDF5 handle must not cross
+fork, where parent and child would share one file state.
+
+`load_training_data` picks in memory or streaming from the dataset's decoded size and a memory budget.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import h5py
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch.utils.data import DataLoader, Dataset
+
+from stochact.data.demonstrations import Demonstrations
+from stochact.data.formats import dataset_format, load_dataset
+from stochact.data.hdf5 import ARRAY_OBS_KEY, DatasetInfo, EpisodeInfo, is_image, load_demonstrations, read_dataset
+from stochact.spaces import ActionSpec, Observation, ObservationSpec
+
+MEMORY_FRACTION = 0.5
+"""Default memory budget as a fraction of the RAM free when training starts: loading reads every demo and then
+concatenates them, so it peaks at about twice the dataset's size."""
+
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([kmgt]?)i?b?\s*$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class StreamingConfig:
+    """How a streamed dataset is read during training."""
+
+    num_workers: int = 2
+    """Reader processes, each with its own HDF5 handle; 0 reads in the training process."""
+    prefetch_factor: int = 4
+    """Batches each worker reads ahead."""
+    window: int = 1
+    """Consecutive samples per draw (`GlobalBatches`): larger reads, but correlated samples within a batch and a
+    different draw than in memory; 1 (independent samples, sorted reads) trains exactly as in memory."""
+
+    def __post_init__(self) -> None:
+        if self.window < 1:
+            raise ValueError(f"window must be >= 1 consecutive samples, got {self.window}")
+        if self.num_workers < 0:
+            raise ValueError(f"num_workers must be >= 0 (0: read in the training process), got {self.num_workers}")
+        if self.prefetch_factor < 1:
+            raise ValueError(f"prefetch_factor must be >= 1 batch per worker, got {self.prefetch_factor}")
+
+
+def default_memory_budget() -> int:
+    """`MEMORY_FRACTION` of the RAM free now, in bytes."""
+    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") * MEMORY_FRACTION)
+
+
+def parse_size(text: str) -> int:
+    """'8G', '512MiB', '1.5GB' or a plain number of bytes -> bytes (K/M/G/T are powers of 1024)."""
+    match = _SIZE.match(text)
+    if match is None:
+        raise ValueError(f"memory budget must be a size like 8G, 512M or a number of bytes, got {text!r}")
+    number, unit = match.groups()
+    return int(float(number) * 1024 ** " kmgt".index(unit.lower() or " "))
+
+
+def dataset_nbytes(path: str | os.PathLike) -> int:
+    """Decoded size of a robomimic-layout file's observations and actions: what loading it whole takes."""
+    total = 0
+    with h5py.File(path, "r") as file:
+        for demo in file["data"].values():
+            if isinstance(demo, h5py.Group) and "actions" in demo:
+                entries = [demo["actions"], *demo["obs"].values()]
+                total += sum(entry.size * entry.dtype.itemsize for entry in entries)
+    return total
+
+
+class StreamingDemonstrations(Dataset):
+    """N samples: images read from `path` on demand, actions and vector observations in memory.
+
+    `self[index]` takes a tensor of sample indices and returns (observations in the env's layout, actions), as
+    `Demonstrations` holds them. Picklable (the h5py handle is not part of its state), for spawned workers.
+    """
+
+    def __init__(self, path: Path, info: DatasetInfo, observations: dict[str, np.ndarray], actions: np.ndarray):
+        self.path = path
+        self.actions = actions
+        self.array_obs = not isinstance(info.observation_space, spaces.Dict)
+        self.image_keys = [key for key, values in observations.items() if is_image(values)]
+        self.in_memory = {key: values for key, values in observations.items() if key not in self.image_keys}
+        self.demo_names = [episode.name for episode in info.episodes]
+        self.starts = np.array([episode.start for episode in info.episodes])
+        self._file: h5py.File | None = None
+        self._pid: int | None = None
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def __getitem__(self, index: torch.Tensor) -> tuple[Observation, np.ndarray]:
+        index = np.asarray(index)
+        unique, inverse = np.unique(index, return_inverse=True)  # sorted: reads move forward through the file
+        observations = {key: values[index] for key, values in self.in_memory.items()}
+        for key in self.image_keys:
+            observations[key] = self._read_images(key, unique)[inverse]
+        if self.array_obs:
+            return next(iter(observations.values())), self.actions[index]
+        return observations, self.actions[index]
+
+    def vector_observations(self) -> dict[str | None, np.ndarray]:
+        """What is held in memory as the encoder's vector inputs: {key (None for a non-Dict space): (N, n) float32}."""
+        return {
+            None if self.array_obs else key: values.reshape(len(values), -1).astype(np.float32)
+            for key, values in self.in_memory.items()
+        }
+
+    def _read_images(self, key: str, samples: np.ndarray) -> np.ndarray:
+        """Images of the sorted, distinct `samples`: one read per demo, a slice where the rows are contiguous."""
+        demos = np.searchsorted(self.starts, samples, side="right") - 1
+        parts = []
+        for demo in np.unique(demos):
+            rows = samples[demos == demo] - self.starts[demo]
+            dataset = self._handle()[f"data/{self.demo_names[demo]}/obs/{key}"]
+            contiguous = rows[-1] - rows[0] + 1 == len(rows)
+            parts.append(dataset[rows[0] : rows[-1] + 1] if contiguous else dataset[rows])
+        return np.concatenate(parts)
+
+    def _handle(self) -> h5py.File:
+        if self._file is None or self._pid != os.getpid():  # a forked copy opens its own
+            self._file = h5py.File(self.path, "r")
+            self._pid = os.getpid()
+        return self._file
+
+    def close(self) -> None:
+        if self._file is not None and self._pid == os.getpid():
+            self._file.close()
+        self._file = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_file": None, "_pid": None}
+
+    def __repr__(self) -> str:
+        return f"StreamingDemonstrations({len(self)} samples from {self.path}, images {self.image_keys} streamed)"
+
+
+def load_streaming(path: str | os.PathLike, *, use_env: bool = True) -> tuple[StreamingDemonstrations, DatasetInfo]:
+    """A robomimic-layout file with its images left on disk (everything else is read as `load_demonstrations` does)."""
+    observations, actions, info = read_dataset(path, use_env=use_env, images=False)
+    return StreamingDemonstrations(Path(path), info, observations, actions), info
+
+
+def load_training_data(
+    path: str | os.PathLike, *, streaming: bool | None = None, memory_budget: int | None = None, use_env: bool = True
+) -> tuple[Demonstrations | StreamingDemonstrations, DatasetInfo]:
+    """The dataset in memory if its decoded size fits `memory_budget` bytes (default `default_memory_budget()`),
+    else streamed; `streaming` True or False forces either. Only robomimic-layout HDF5 files stream."""
+    if dataset_format(path) != "hdf5":
+        if streaming:
+            raise ValueError(f"{path} is a {dataset_format(path)} dataset; streaming reads robomimic-layout HDF5 files only")
+        return load_dataset(path, use_env=use_env)
+    if streaming is None:
+        budget = default_memory_budget() if memory_budget is None else memory_budget
+        if budget < 0:
+            raise ValueError(f"memory budget must be >= 0 bytes, got {budget}")
+        streaming = dataset_nbytes(path) > budget
+    if streaming:
+        return load_streaming(path, use_env=use_env)
+    return load_demonstrations(path, use_env=use_env)
+
+
+class _ModelBatch:
+    """The DataLoader's collate step, run in the workers: validate a batch and convert it to the model's tensors
+    (images stay uint8), as `Policy.observation_tensors` and `ActionSpec.to_model` do in the training process."""
+
+    def __init__(self, obs_spec: ObservationSpec, action_spec: ActionSpec):
+        self.obs_spec, self.action_spec = obs_spec, action_spec
+
+    def __call__(self, batch: tuple[Observation, np.ndarray]) -> tuple[dict[str | None, torch.Tensor], torch.Tensor]:
+        observations, actions = batch
+        tensors = {key: torch.as_tensor(value) for key, value in self.obs_spec.batch(observations).items()}
+        return tensors, torch.as_tensor(self.action_spec.to_model(actions))
+
+
+def streamed_batches(
+    demos: StreamingDemonstrations,
+    obs_spec: ObservationSpec,
+    action_spec: ActionSpec,
+    sampler: Iterable[torch.Tensor],
+    config: StreamingConfig,
+    device: torch.device,
+) -> Iterator[tuple[dict[str | None, torch.Tensor], torch.Tensor]]:
+    """(observations, model-layout actions) on `device` for each index tensor `sampler` yields, in its order."""
+    loader = DataLoader(
+        demos,
+        sampler=sampler,
+        batch_size=None,  # the sampler yields whole batches of indices
+        collate_fn=_ModelBatch(obs_spec, action_spec),
+        num_workers=config.num_workers,
+        prefetch_factor=config.prefetch_factor if config.num_workers else None,
+        pin_memory=device.type == "cuda",
+        generator=torch.Generator().manual_seed(0),  # the loader's worker seeds; keeps torch's global RNG untouched
+    )
+    try:
+        for observations, actions in loader:
+            yield {key: value.to(device, non_blocking=True) for key, value in observations.items()}, actions.to(device)
+    finally:
+        demos.close()
