@@ -21,6 +21,7 @@ import contextlib
 import importlib
 import importlib.util
 import json
+import os
 from pathlib import Path
 from typing import Any, Iterator, Optional
 
@@ -80,7 +81,7 @@ def _writable_dir(path: Path) -> Path:
     """Create `path` (a folder) or raise OSError saying why it cannot be written."""
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".stochact-write-test"
+        probe = path / f".stochact-write-test-{os.getpid()}"  # per process: torchrun's processes probe together
         probe.write_text("")
         probe.unlink()
     except OSError as err:
@@ -151,13 +152,27 @@ def train(
         help="Also roll the policy out in the dataset's env every N steps; --out/best is then the most successful (slow).",
     ),
     rollout_episodes: int = typer.Option(ValidationConfig.rollout_episodes, min=1, help="Episodes per rollout evaluation."),
+    streaming: Optional[bool] = typer.Option(
+        None, "--streaming/--in-memory",
+        help="Read images from the HDF5 file batch by batch, or load the dataset whole (default: stream when it "
+        "does not fit --memory-budget).",
+    ),
+    memory_budget: Optional[str] = typer.Option(
+        None, help="Largest dataset to load whole, e.g. 8G (default: half of the RAM free now)."
+    ),
+    workers: int = typer.Option(2, min=0, help="Reader processes for a streamed dataset (0: read in the training process)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train one method on a dataset; writes the final policy, metrics.jsonl and task.json to --out, the latest
-    checkpoint to --out/last and the best policy by validation to --out/best."""
-    from stochact.data.formats import load_dataset
+    checkpoint to --out/last and the best policy by validation to --out/best.
 
-    with _one_line_errors():
+    Under torchrun (`torchrun --nproc_per_node=N -m stochact train ...`) the N processes share each batch of
+    --batch-size samples and rank 0 writes the outputs (docs/scaling.md).
+    """
+    from stochact import distributed
+    from stochact.data.streaming import StreamingConfig, load_training_data, parse_size
+
+    with _one_line_errors(), distributed.process_group():
         if method not in stochact.methods():
             raise ValueError(f"unknown method {method!r}; known methods: {', '.join(stochact.methods())}")
         _writable_dir(out)
@@ -165,14 +180,18 @@ def train(
             _writable_dir(tensorboard)
             if importlib.util.find_spec("tensorboard") is None:
                 raise ValueError("--tensorboard needs the tensorboard package: pip install 'stochact[formats]'")
-        demos, info = load_dataset(dataset)
+        budget = parse_size(memory_budget) if memory_budget is not None else None
+        demos, info = load_training_data(dataset, streaming=streaming, memory_budget=budget)
         validation = _validation_config(info.env_args, val_fraction, val_every, rollout_every, rollout_episodes)
         policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
         history = stochact.train(
             policy, demos, steps=steps, batch_size=batch_size, seed=seed, lr=lr, log_path=out / METRICS_FILE,
             progress=progress, tensorboard_dir=tensorboard, episode_index=info.episode_index(), validation=validation,
             checkpoint_dir=out, checkpoint_every=checkpoint_every, resume=resume,
+            streaming=StreamingConfig(num_workers=workers),
         )
+        if not distributed.is_main():
+            return
         policy.save(out)
         task = {
             "env_args": info.env_args,
@@ -252,12 +271,16 @@ def eval_command(
     env_kwargs: Optional[str] = typer.Option(None, help="JSON keyword arguments for --env (default: the dataset's)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
-    """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary."""
+    """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary.
+
+    Under torchrun the processes share the episodes and rank 0 writes the report (docs/scaling.md).
+    """
+    from stochact import distributed
     from stochact.data.formats import load_dataset
     from stochact.evaluate import FidelityConfig, evaluate
     from stochact.success import SuccessConfig
 
-    with _one_line_errors():
+    with _one_line_errors(), distributed.process_group():
         success = SuccessConfig(success_key, success_reward)
         task = read_task(directory)
         env_args = task["env_args"]
@@ -270,7 +293,7 @@ def eval_command(
         kwargs = _json_object(env_kwargs, "--env-kwargs") if env_kwargs is not None else env_args.get("env_kwargs") or {}
         policy = stochact.load_policy(directory)
         demonstrations = None
-        if diagnose:
+        if diagnose and distributed.is_main():
             dataset = Path(task.get("dataset", ""))
             if dataset.exists():
                 demonstrations = load_dataset(dataset, use_env=False)[0]
@@ -290,6 +313,8 @@ def eval_command(
             demonstrations=demonstrations,
             progress=progress,
         )
+        if not distributed.is_main():
+            return
         result.to_json(directory / EVAL_FILE)
     typer.echo(result.summary())
     typer.echo(f"wrote {directory / EVAL_FILE}")

@@ -13,7 +13,7 @@ import json
 import math
 import os
 from collections import Counter
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -24,6 +24,7 @@ import torch
 from gymnasium import spaces
 
 import stochact
+from stochact import distributed
 from stochact.analysis.diagnostics import DiagnosticsConfig, DiagnosticsResult, MixtureCollapse, diagnose
 from stochact.analysis.fidelity import continuous_off_support_rate, energy_distance, off_support_rate, total_variation
 from stochact.data.demonstrations import Demonstrations
@@ -273,6 +274,10 @@ def evaluate(
     `demonstrations`, a `diagnostics` pass reports mixture collapse and the share of sampled actions off
     the demonstrated support on the states the policy visits. `video` (.gif or
     .mp4) records the first `video_episodes` episodes of a separate single-env pass.
+
+    Under torchrun the episodes are split between the processes, each with `num_envs` envs (default: its
+    share of the cores), and every process returns all of them; the fidelity, diagnostics and video passes
+    run on rank 0 only.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -293,10 +298,10 @@ def evaluate(
         dt = None if dt is None else float(dt)
     finally:
         probe.close()
-    num_envs = min(num_envs or os.cpu_count() or 1, episodes)
-    records, sources = run_episodes(
+    num_envs = min(num_envs or max(1, (os.cpu_count() or 1) // distributed.world_size()), episodes)
+    records, sources = _run_share(
         policy, partial(_judged_env, env_name, make_kwargs, success), episodes, seed, num_envs, dt,
-        f"eval {env_name}" if progress else None,
+        f"eval {env_name}" if progress and distributed.is_main() else None,
     )
 
     judged = any(r.success is not None for r in records)
@@ -311,12 +316,13 @@ def evaluate(
     steps_mean, steps_std = _mean_std(completion_steps)
     time_mean, time_std = _mean_std([step * dt for step in completion_steps] if dt is not None else [])
     fidelity_result = None
-    if fidelity is not None:
+    main = distributed.is_main()
+    if fidelity is not None and main:
         fidelity_result = measure_fidelity(policy, env_name, make_kwargs, seed, fidelity, expert_fn)
     diagnostics_result = None
-    if diagnostics is not None and demonstrations is not None:
+    if diagnostics is not None and demonstrations is not None and main:
         diagnostics_result = diagnose(policy, env_name, make_kwargs, demonstrations, seed, diagnostics)
-    if video is not None:
+    if video is not None and main:
         record_video(policy, env_name, make_kwargs, video, seed, video_episodes)
     return EvalResult(
         env_name=env_name,
@@ -348,6 +354,24 @@ def evaluate(
         diagnostics=diagnostics_result,
         records=records,
     )
+
+
+def _run_share(
+    policy: SamplingPolicy, make_env: Callable[[], gymnasium.Env], episodes: int, seed: int, num_envs: int,
+    dt: float | None, progress_label: str | None,
+) -> tuple[list[EpisodeRecord], set[str]]:
+    """`run_episodes` for this process's share of the episodes (all of them in one process), gathered from every
+    process in episode order. Episode i is reset with seed + i whichever process runs it."""
+    share = distributed.shard(episodes)
+    records: list[EpisodeRecord] = []
+    sources: set[str] = set()
+    if share:
+        records, sources = run_episodes(
+            policy, make_env, len(share), seed + share.start, min(num_envs, len(share)), dt, progress_label
+        )
+    records = [replace(record, episode=record.episode + share.start) for record in records]
+    gathered = distributed.all_gather((records, sources))
+    return [record for part, _ in gathered for record in part], set().union(*(part for _, part in gathered))
 
 
 def _judged_env(env_name: str, env_kwargs: Mapping[str, Any], success: SuccessConfig) -> gymnasium.Env:
