@@ -5,7 +5,8 @@ ahead of each training step, and stay uint8 until the model's first layer. Every
 actions and low-dimensional observations (a few numbers per sample) are what the normalisation statistics and
 action bins are fitted on, so a streamed dataset trains exactly like the same dataset loaded whole.
 
-Reads are sorted within a batch (HDF5 then moves forward through the file) and a sample drawn twice is read once.
+Reads are sorted within a batch (HDF5 then moves forward through the file), a sample drawn twice is read once, and
+consecutive samples are read as one slice.
 Each process opens its own h5py handle on its first read and never hands it on: an HDF5 handle must not cross
 fork, where parent and child would share one file state.
 
@@ -99,8 +100,10 @@ class StreamingDemonstrations(Dataset):
         self.in_memory = {key: values for key, values in observations.items() if key not in self.image_keys}
         self.demo_names = [episode.name for episode in info.episodes]
         self.starts = np.array([episode.start for episode in info.episodes])
+        self.image_shapes = {key: observations[key].shape[1:] for key in self.image_keys}
         self._file: h5py.File | None = None
         self._pid: int | None = None
+        self._datasets: dict[tuple[str, int], h5py.Dataset] = {}
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -123,29 +126,36 @@ class StreamingDemonstrations(Dataset):
         }
 
     def _read_images(self, key: str, samples: np.ndarray) -> np.ndarray:
-        """Images of the sorted, distinct `samples`: one read per demo, a slice where the rows are contiguous."""
-        demos = np.searchsorted(self.starts, samples, side="right") - 1
-        parts = []
-        for demo in np.unique(demos):
-            rows = samples[demos == demo] - self.starts[demo]
-            dataset = self._handle()[f"data/{self.demo_names[demo]}/obs/{key}"]
-            contiguous = rows[-1] - rows[0] + 1 == len(rows)
-            parts.append(dataset[rows[0] : rows[-1] + 1] if contiguous else dataset[rows])
-        return np.concatenate(parts)
+        """Images of the sorted, distinct `samples`: one slice read per run of consecutive samples in one demo.
 
-    def _handle(self) -> h5py.File:
-        if self._file is None or self._pid != os.getpid():  # a forked copy opens its own
+        Rows are read as slices, never as an h5py list selection, which costs ~12 ms a row here against 0.2 ms.
+        """
+        demos = np.searchsorted(self.starts, samples, side="right") - 1
+        images = np.empty((len(samples), *self.image_shapes[key]), dtype=np.uint8)
+        breaks = np.flatnonzero((np.diff(samples) != 1) | (np.diff(demos) != 0)) + 1
+        for first, stop in zip([0, *breaks], [*breaks, len(samples)]):
+            demo = demos[first]
+            row = samples[first] - self.starts[demo]
+            self._dataset(key, demo).read_direct(images, np.s_[row : row + stop - first], np.s_[first:stop])
+        return images
+
+    def _dataset(self, key: str, demo: int) -> h5py.Dataset:
+        if self._file is None or self._pid != os.getpid():  # first read in this process (a forked copy included)
             self._file = h5py.File(self.path, "r")
             self._pid = os.getpid()
-        return self._file
+            self._datasets = {}
+        if (key, demo) not in self._datasets:
+            self._datasets[key, demo] = self._file[f"data/{self.demo_names[demo]}/obs/{key}"]
+        return self._datasets[key, demo]
 
     def close(self) -> None:
         if self._file is not None and self._pid == os.getpid():
             self._file.close()
         self._file = None
+        self._datasets = {}
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_file": None, "_pid": None}
+        return {**self.__dict__, "_file": None, "_pid": None, "_datasets": {}}
 
     def __repr__(self) -> str:
         return f"StreamingDemonstrations({len(self)} samples from {self.path}, images {self.image_keys} streamed)"

@@ -1,0 +1,75 @@
+"""Training throughput of one process vs two torchrun processes (gloo on CPU) on a vector task, as JSON lines.
+
+    PYTHONPATH=src python benchmarks/bench_distributed.py                 # matched_motors, 300 steps of 256
+    PYTHONPATH=src python benchmarks/bench_distributed.py --steps 50       # a quick look
+
+Both runs go through `python -m stochact train` with the same global batch, so they also give the weight
+difference the all-reduce leaves (float rounding only). samples/s is `stochact.train`'s own figure at the last
+step: the loop only, without start-up. Each process gets `--threads` torch threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import stochact
+from stochact.data.hdf5 import DemoWriter
+from stochact.data.synthetic import matched_motors
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+def write_dataset(path: Path, samples: int) -> None:
+    problem = matched_motors(samples)
+    with DemoWriter(path, "bench/vector", observation_space=problem.observation_space, action_space=problem.action_space) as writer:
+        demos = problem.demonstrations
+        writer.add_episode(list(demos.observations), demos.actions, np.zeros(len(demos)), seed=None, mode=None, success=True)
+
+
+def run(processes: int, data: Path, out: Path, args: argparse.Namespace) -> dict:
+    train = ["-m", "stochact", "train", str(data), "--method", args.method, "--steps", str(args.steps),
+             "--batch-size", str(args.batch_size), "--out", str(out), "--no-progress"]
+    launcher = [sys.executable] if processes == 1 else [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
+    env = {**os.environ, "PYTHONPATH": str(SRC), "OMP_NUM_THREADS": str(args.threads)}
+    subprocess.run([*launcher, *train], env=env, check=True, capture_output=True, text=True)
+    last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    return {"processes": processes, "samples_per_s": round(last["samples_per_s"], 1), "loss": round(last["loss"], 4)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--method", default="independent")
+    parser.add_argument("--samples", type=int, default=20_000)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--batch-size", type=int, default=256, help="Global batch: split between the processes.")
+    parser.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each process.")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        root = Path(folder)
+        write_dataset(root / "vector.hdf5", args.samples)
+        results = {n: run(n, root / "vector.hdf5", root / f"run{n}", args) for n in (1, 2)}
+        for result in results.values():
+            print(json.dumps({"method": args.method, "batch_size": args.batch_size, "threads": args.threads, **result}), flush=True)
+        one, two = (stochact.load_policy(root / f"run{n}").state_dict() for n in (1, 2))
+        difference = max(float((one[k].double() - two[k].double()).abs().max()) for k in one if one[k].numel())
+    print(json.dumps({
+        "speedup": round(results[2]["samples_per_s"] / results[1]["samples_per_s"], 2),
+        "max_weight_difference": difference,
+        "cpus": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "torch": torch.__version__,
+    }), flush=True)
+
+
+if __name__ == "__main__":
+    main()
