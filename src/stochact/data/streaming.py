@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.formats import dataset_format, load_dataset
-from stochact.data.hdf5 import ARRAY_OBS_KEY, DatasetInfo, EpisodeInfo, is_image, load_demonstrations, read_dataset
+from stochact.data.hdf5 import DatasetInfo, _open_hdf5, is_image, load_demonstrations, read_dataset
 from stochact.spaces import ActionSpec, Observation, ObservationSpec
 
 MEMORY_FRACTION = 0.5
@@ -77,8 +77,8 @@ def parse_size(text: str) -> int:
 def dataset_nbytes(path: str | os.PathLike) -> int:
     """Decoded size of a robomimic-layout file's observations and actions: what loading it whole takes."""
     total = 0
-    with h5py.File(path, "r") as file:
-        for demo in file["data"].values():
+    with _open_hdf5(Path(path), "r") as file:  # a missing or corrupt file: its one-line error
+        for demo in file.get("data", {}).values():
             if isinstance(demo, h5py.Group) and "actions" in demo:
                 entries = [demo["actions"], *demo["obs"].values()]
                 total += sum(entry.size * entry.dtype.itemsize for entry in entries)
