@@ -80,7 +80,7 @@ def write_dataset(path: Path, frames: int, episode_length: int, subset_frames: i
 
 def read_rate(demos, policy, steps: int, batch_size: int, config: StreamingConfig) -> float:
     """Samples/s of the loader alone (the training process only receives the batches)."""
-    sampler = GlobalBatches(len(demos), batch_size, steps + 1, seed=1, window=config.window)
+    sampler = GlobalBatches(len(demos), batch_size, steps + 1, torch.Generator().manual_seed(1), window=config.window)
     batches = streamed_batches(demos, policy.obs_spec, policy.action_spec, sampler, config, torch.device("cpu"))
     next(batches)  # workers started, first batch read
     start = time.perf_counter()

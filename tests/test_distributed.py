@@ -42,8 +42,8 @@ def grid_data(tmp_path_factory):
 
 def test_two_processes_train_like_one_with_the_same_global_batch(grid_data, tmp_path):
     run = tmp_path / "run"
-    result = _torchrun("train", grid_data, "--method", "independent", "--steps", STEPS, "--batch-size", BATCH, "--val-fraction", 0,
-                       "--out", run, "--no-progress")
+    result = _torchrun("train", grid_data, "--method", "independent", "--steps", STEPS, "--batch-size", BATCH,
+                       "--val-fraction", 0, "--out", run, "--no-progress")
     assert result.stdout.count("trained independent") == 1  # rank 0 alone reports and writes
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 2  # steps 0 and STEPS - 1
 
