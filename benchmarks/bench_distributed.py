@@ -37,7 +37,7 @@ def write_dataset(path: Path, samples: int) -> None:
 
 def run(processes: int, data: Path, out: Path, args: argparse.Namespace) -> dict:
     train = ["-m", "stochact", "train", str(data), "--method", args.method, "--steps", str(args.steps),
-             "--batch-size", str(args.batch_size), "--out", str(out), "--no-progress"]
+             "--batch-size", str(args.batch_size), "--val-fraction", "0", "--out", str(out), "--no-progress"]
     launcher = [sys.executable] if processes == 1 else [
         sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
     env = {**os.environ, "PYTHONPATH": str(SRC), "OMP_NUM_THREADS": str(args.threads)}
