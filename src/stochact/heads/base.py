@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import torch
 from torch import nn
 
+from stochact import distributed
 from stochact.spaces import ActionSpec
 
 if TYPE_CHECKING:
@@ -71,6 +72,15 @@ class Head(nn.Module, abc.ABC):
         """log p(a | o) per row, (B,), where the head makes it tractable."""
         raise NotImplementedError(f"the {type(self).__name__} has no tractable log-likelihood")
 
+    def validation_loss(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor | None:
+        """Mean score on held-out (B, D) actions that model selection minimises: the negative log-likelihood where
+        the head makes it tractable, else its training loss as at the end of training. None where neither measures
+        the fit (a GAN's losses score its discriminator)."""
+        try:
+            return -self.log_prob(features, actions).mean()
+        except NotImplementedError:
+            return self.loss(features, actions, progress=1.0)[0]
+
     def mixture_parameters(
         self, features: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
     ) -> dict[int, torch.Tensor]:
@@ -98,15 +108,20 @@ class Head(nn.Module, abc.ABC):
         optimizer = optimizers["policy"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        metrics = {**metrics, **clip_gradients(optimizer, max_grad_norm)}
+        metrics = {**metrics, **average_and_clip_gradients(optimizer, max_grad_norm)}
         optimizer.step()
         return {"loss": loss.item(), **metrics}
 
 
-def clip_gradients(optimizer: torch.optim.Optimizer, max_grad_norm: float | None) -> dict[str, float]:
-    """Clip the gradient norm of `optimizer`'s parameters: one batch with an extreme likelihood (a narrow mixture
-    component meeting an off-atom target) should not undo the steps before it. Returns the norm before clipping."""
+def average_and_clip_gradients(optimizer: torch.optim.Optimizer, max_grad_norm: float | None) -> dict[str, float]:
+    """Ready `optimizer`'s gradients for its step; every head calls this between backward and `optimizer.step()`.
+
+    Under torchrun the gradients are first averaged over processes (`stochact.distributed`), so clipping sees the
+    global batch's. Clipping the norm keeps one batch with an extreme likelihood (a narrow mixture component meeting
+    an off-atom target) from undoing the steps before it. Returns the norm before clipping.
+    """
+    params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+    distributed.average_gradients(params)
     if max_grad_norm is None:
         return {}
-    params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
     return {"grad_norm": float(torch.nn.utils.clip_grad_norm_(params, max_grad_norm))}
