@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import tempfile
+import types
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +25,19 @@ from torch import nn
 from stochact.action_bins import ActionBins, ActionConfig
 from stochact.encoders import EncoderConfig, ObservationEncoder
 from stochact.heads import HEADS, HeadConfig, head_class
-from stochact.spaces import ActionSpec, Observation, ObservationSpec, space_from_json, space_to_json
+from stochact.spaces import ActionSpec, Observation, ObservationSpec, preview, space_from_json, space_to_json
 
 CHECKPOINT_FORMAT = "stochact-policy/1"
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "policy.json"
+MAX_ELEMENTS = 2**28
+"""Most numbers (parameters and buffers) a checkpoint may hold: 1 GiB of float32, far above any stochact model."""
+MAX_WIDTH = 2**16
+"""Largest integer (layer width, count, step number) a checkpoint's configs may hold."""
+MAX_LAYERS = 1024
+"""Longest list (layer sizes, an order) a checkpoint's configs may hold."""
+MAX_CONFIG_BYTES = 2**26
+"""Largest policy.json read; an image space's bounds make it a few MB at most."""
 
 
 class Policy(nn.Module):
@@ -185,12 +196,45 @@ def _add_batch_axis(observations: Observation) -> Observation:
     return np.asarray(observations)[None]
 
 
-def _build_config(config_type: type, values: dict[str, Any], what: str):
+def _build_config(config_type: type, values: Any, what: str):
+    """A config dataclass from a checkpoint's JSON object, each value checked against its field's type first."""
+    if not isinstance(values, dict):
+        raise ValueError(f"{what} config must be a JSON object, got {preview(values)}")
+    hints = typing.get_type_hints(config_type)
     known = {f.name for f in dataclasses.fields(config_type)}
     unknown = set(values) - known
     if unknown:
         raise ValueError(f"unknown {what} option(s) {sorted(unknown)}; valid options: {sorted(known)}")
-    return config_type(**values)
+    for name, value in values.items():
+        if not _json_fits(value, hints[name]):
+            raise ValueError(f"{what} option {name} must be {hints[name]} (sizes at most {MAX_WIDTH}), got {preview(value)}")
+    return config_type(**{name: tuple(v) if isinstance(v, list) else v for name, v in values.items()})
+
+
+def _json_fits(value: Any, hint: Any) -> bool:
+    """Whether a JSON value fits a config field's type annotation (ints bounded by MAX_WIDTH, floats finite)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_json_fits(value, arg) for arg in args)
+    if origin is typing.Literal:
+        return isinstance(value, str) and value in args
+    if origin is tuple:
+        if not isinstance(value, list) or len(value) > MAX_LAYERS:
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_json_fits(v, args[0]) for v in value)
+        return len(value) == len(args) and all(_json_fits(v, arg) for v, arg in zip(value, args))
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool) and abs(value) <= MAX_WIDTH
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if hint is str:
+        return isinstance(value, str)
+    return False
 
 
 def policy_options(method: str) -> set[str]:
@@ -222,38 +266,78 @@ def make_policy(
 
 
 def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:
-    """Rebuild a saved policy in eval mode; any mismatch or damage is a ValueError naming it."""
+    """Rebuild a saved policy in eval mode; any mismatch or damage is a ValueError naming it.
+
+    Nothing is allocated before the config has been checked against the weights file's header: the architecture
+    is first built on the meta device (shapes only), so a damaged or hostile checkpoint cannot ask for more than
+    MAX_ELEMENTS numbers.
+    """
     directory = Path(directory)
     config_path, weights_path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
     for path in (config_path, weights_path):
         if not path.is_file():
             raise FileNotFoundError(f"not a stochact checkpoint: {path} is missing")
+    config = _read_config(config_path)
+    with torch.device("meta"):
+        expected = _policy_from_config(config, config_path).state_dict()
+    total = sum(t.numel() for t in expected.values())
+    if total > MAX_ELEMENTS:
+        raise ValueError(f"{config_path} describes {total:,} parameters, more than the {MAX_ELEMENTS:,} a checkpoint may hold")
     try:
-        config = json.loads(config_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"checkpoint config {config_path} is not valid JSON ({error})") from None
+        with safetensors.safe_open(weights_path, framework="pt") as weights:  # reads the header only
+            shapes = {name: tuple(weights.get_slice(name).get_shape()) for name in weights.keys()}
+            _check_weights_fit(shapes, expected, weights_path, config["method"])
+            tensors = {name: weights.get_tensor(name) for name in shapes}
+    except safetensors.SafetensorError as error:
+        raise ValueError(f"weights file {weights_path} is damaged or truncated ({error})") from None
+    for name, tensor in tensors.items():
+        if tensor.dtype != expected[name].dtype:
+            raise ValueError(f"weights in {weights_path}: {name} is {tensor.dtype}, the architecture needs {expected[name].dtype}")
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            raise ValueError(f"weights in {weights_path}: {name} holds NaN or infinite values")
+    policy = _policy_from_config(config, config_path)
+    policy.load_state_dict(tensors)
+    return policy.to(device or "cpu").eval()
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    if path.stat().st_size > MAX_CONFIG_BYTES:
+        raise ValueError(f"checkpoint config {path} is larger than {MAX_CONFIG_BYTES} bytes; not a stochact policy.json")
+    try:
+        config = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as error:
+        raise ValueError(f"checkpoint config {path} is not valid JSON ({error})") from None
     if not isinstance(config, dict) or config.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{config_path} is not a {CHECKPOINT_FORMAT} checkpoint (format={config.get('format') if isinstance(config, dict) else None!r})")
+        found = preview(config.get("format")) if isinstance(config, dict) else None
+        raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format={found})")
+    return config
+
+
+def _policy_from_config(config: dict[str, Any], path: Path) -> Policy:
+    """The architecture `config` (a policy.json) describes, with fresh weights on the current default device."""
     method = config.get("method")
-    if method not in HEADS:
-        raise ValueError(f"checkpoint {directory} uses unknown method {method!r}; known methods: {', '.join(HEADS)}")
+    if not isinstance(method, str) or method not in HEADS:
+        raise ValueError(f"checkpoint {path.parent} uses unknown method {preview(method)}; known methods: {', '.join(HEADS)}")
     head_type = HEADS[method]
-    policy = Policy(
+    try:
+        observation_space = space_from_json(config.get("observation_space"))
+        action_space = space_from_json(config.get("action_space"))
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+    return Policy(
         method,
-        space_from_json(config["observation_space"]),
-        space_from_json(config["action_space"]),
-        _build_config(EncoderConfig, config["encoder_config"], "encoder"),
-        _build_config(head_type.config_class, config["head_config"], f"{method} head"),
+        observation_space,
+        action_space,
+        _build_config(EncoderConfig, config.get("encoder_config"), "encoder"),
+        _build_config(head_type.config_class, config.get("head_config"), f"{method} head"),
         _build_config(ActionConfig, config.get("action_config", {}), "action"),
     )
-    try:
-        tensors = safetensors.torch.load_file(weights_path)
-    except Exception as error:  # safetensors raises its own error types for damaged files
-        raise ValueError(f"weights file {weights_path} is damaged or truncated ({error})") from None
-    expected = policy.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    wrong = sorted(k for k in set(expected) & set(tensors) if expected[k].shape != tensors[k].shape)
+
+
+def _check_weights_fit(shapes: dict[str, tuple[int, ...]], expected: dict[str, torch.Tensor], path: Path, method: str) -> None:
+    missing = sorted(set(expected) - set(shapes))
+    unexpected = sorted(set(shapes) - set(expected))
+    wrong = sorted(k for k in set(expected) & set(shapes) if tuple(expected[k].shape) != shapes[k])
     if missing or unexpected or wrong:
         details = []
         if missing:
@@ -262,7 +346,5 @@ def load_policy(directory: str | os.PathLike, device: str | torch.device | None 
             details.append(f"unexpected {unexpected[:3]}")
         if wrong:
             k = wrong[0]
-            details.append(f"shape of {k} is {tuple(tensors[k].shape)}, the architecture needs {tuple(expected[k].shape)}")
-        raise ValueError(f"weights in {weights_path} do not match the {method} architecture: {'; '.join(details)}")
-    policy.load_state_dict(tensors)
-    return policy.to(device or "cpu").eval()
+            details.append(f"shape of {k} is {shapes[k]}, the architecture needs {tuple(expected[k].shape)}")
+        raise ValueError(f"weights in {path} do not match the {method} architecture: {'; '.join(details)}")

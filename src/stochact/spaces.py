@@ -248,19 +248,96 @@ def space_to_json(space: spaces.Space) -> dict[str, Any]:
     raise ValueError(f"cannot serialise space {space!r}")
 
 
-def space_from_json(data: dict[str, Any]) -> spaces.Space:
+MAX_SPACE_SIZE = 2**24
+"""Most categories one dimension of a stored space may have, and most elements one stored Box may have (a
+1080p RGB frame is 6.2M): a description asking for more is damaged, and is refused before anything is allocated."""
+
+
+def space_from_json(data: Any) -> spaces.Space:
+    """Rebuild a space from `space_to_json`'s description; a Box's bounds may be scalars given its `shape`.
+
+    The description comes from a file, so anything malformed, of the wrong type or absurdly large is a ValueError
+    naming it, raised before the space is built.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"a space description must be a JSON object, got {preview(data)}")
     kind = data.get("type")
     if kind == "Box":
-        dtype = np.dtype(data["dtype"])
-        return spaces.Box(np.array(data["low"], dtype=dtype), np.array(data["high"], dtype=dtype), dtype=dtype)
+        return _box_from_json(data)
     if kind == "Discrete":
-        return spaces.Discrete(data["n"], start=data.get("start", 0))
+        return spaces.Discrete(_size(data.get("n"), "Discrete n"), start=_integer(data.get("start", 0), "Discrete start"))
     if kind == "MultiDiscrete":
-        return spaces.MultiDiscrete(np.array(data["nvec"]), start=np.array(data.get("start", [0] * len(data["nvec"]))))
+        nvec = _sizes(data.get("nvec"), "MultiDiscrete nvec")
+        start = _integers(data.get("start", [0] * len(nvec)), "MultiDiscrete start")
+        if len(start) != len(nvec):
+            raise ValueError(f"MultiDiscrete start has {len(start)} entries but nvec has {len(nvec)}")
+        return spaces.MultiDiscrete(np.array(nvec), start=np.array(start))
     if kind == "MultiBinary":
-        return spaces.MultiBinary(data["n"])
+        n = data.get("n")
+        return spaces.MultiBinary(_sizes(n, "MultiBinary n") if isinstance(n, list) else _size(n, "MultiBinary n"))
     if kind == "Dict":
+        if not isinstance(data.get("spaces"), dict):
+            raise ValueError(f"Dict space needs an object of spaces, got {preview(data.get('spaces'))}")
         return spaces.Dict({key: space_from_json(sub) for key, sub in data["spaces"].items()})
     if kind == "Tuple":
+        if not isinstance(data.get("spaces"), list):
+            raise ValueError(f"Tuple space needs a list of spaces, got {preview(data.get('spaces'))}")
         return spaces.Tuple([space_from_json(sub) for sub in data["spaces"]])
-    raise ValueError(f"unknown space type {kind!r} in {data!r}")
+    raise ValueError(f"unknown space type {kind!r} in {preview(data)}")
+
+
+def _box_from_json(data: dict[str, Any]) -> spaces.Box:
+    name = data.get("dtype")
+    try:
+        dtype = np.dtype(name) if isinstance(name, str) else None
+    except TypeError:
+        dtype = None
+    if dtype is None or not (np.issubdtype(dtype, np.number) or dtype == np.bool_):
+        raise ValueError(f"Box dtype must name a numeric dtype, got {preview(name)}")
+    try:
+        low, high = np.asarray(data.get("low"), dtype=dtype), np.asarray(data.get("high"), dtype=dtype)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"Box bounds must be numbers or nested lists of {dtype}, got {preview(data)}") from None
+    shape = tuple(_integers(data["shape"], "Box shape")) if "shape" in data else low.shape
+    if any(n < 0 for n in shape) or math.prod(shape) > MAX_SPACE_SIZE:
+        raise ValueError(f"Box shape {shape} is negative or larger than {MAX_SPACE_SIZE} elements")
+    for bound_name, bound in (("low", low), ("high", high)):
+        if bound.shape not in ((), shape):
+            raise ValueError(f"Box {bound_name} has shape {bound.shape}, not the Box's {shape}")
+    low, high = np.broadcast_to(low, shape), np.broadcast_to(high, shape)
+    if np.issubdtype(dtype, np.floating) and (np.isnan(low).any() or np.isnan(high).any()):
+        raise ValueError(f"Box bounds hold NaN in {preview(data)}")
+    if (low > high).any():
+        raise ValueError(f"Box low exceeds high in {preview(data)}")
+    return spaces.Box(low.copy(), high.copy(), dtype=dtype)
+
+
+def _integer(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or abs(value) > 2**62:
+        raise ValueError(f"{what} must be an integer, got {preview(value)}")
+    return value
+
+
+def _integers(values: Any, what: str) -> list[int]:
+    if not isinstance(values, list) or len(values) > MAX_SPACE_SIZE:
+        raise ValueError(f"{what} must be a list of integers, got {preview(values)}")
+    return [_integer(value, what) for value in values]
+
+
+def _size(value: Any, what: str) -> int:
+    if not 1 <= _integer(value, what) <= MAX_SPACE_SIZE:
+        raise ValueError(f"{what} must be in [1, {MAX_SPACE_SIZE}], got {value}")
+    return value
+
+
+def _sizes(values: Any, what: str) -> list[int]:
+    sizes = _integers(values, what)
+    if not sizes:
+        raise ValueError(f"{what} must not be empty")
+    return [_size(value, what) for value in sizes]
+
+
+def preview(value: Any) -> str:
+    """A value read from a file, cut to a readable length for an error message."""
+    text = repr(value)
+    return text if len(text) <= 120 else text[:117] + "..."

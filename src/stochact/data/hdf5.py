@@ -33,7 +33,7 @@ from gymnasium import spaces
 
 import stochact
 from stochact.data.demonstrations import Demonstrations
-from stochact.spaces import ActionSpec, space_from_json, space_to_json
+from stochact.spaces import ActionSpec, preview, space_from_json, space_to_json
 
 GYM_ENV_TYPE = 2
 """robomimic's EnvType.GYM_TYPE: the env is built with `gymnasium.make(env_name, **env_kwargs)`."""
@@ -307,24 +307,10 @@ def load_demonstrations(
     """
     path = Path(path)
     with _open_hdf5(path, "r") as file:
-        if "data" not in file:
-            raise ValueError(f"{path} has no 'data' group; not a robomimic-layout dataset")
-        data = file["data"]
-        env_args = _read_env_args(data, path)
-        names = _demo_names(data)
-        if filter_key is not None:
-            if f"mask/{filter_key}" not in file:
-                known = sorted(file["mask"]) if "mask" in file else []
-                raise ValueError(f"{path} has no filter key {filter_key!r}; known: {known}")
-            wanted = {n.decode() if isinstance(n, bytes) else str(n) for n in file[f"mask/{filter_key}"][()]}
-            names = [name for name in names if name in wanted]
-        if not names:
-            raise ValueError(f"{path} holds no complete demos under data/ (expected groups demo_0, demo_1, ...)")
         try:
-            observations, actions, episodes = _read_demos(data, names)
-        except (KeyError, OSError) as err:
-            raise ValueError(f"{path} is damaged or incomplete: {err}") from None
-        stored_spaces = (data.attrs.get("observation_space"), data.attrs.get("action_space"))
+            observations, actions, episodes, env_args, stored_spaces = _read_file(file, path, filter_key)
+        except (KeyError, OSError) as err:  # h5py's answer to a damaged link, header or chunk
+            raise ValueError(f"{path} is damaged or incomplete: {str(err).splitlines()[0] if str(err) else err!r}") from None
 
     try:
         obs_space, action_space, spaces_from = _resolve_spaces(env_args, stored_spaces, observations, actions, use_env)
@@ -368,20 +354,78 @@ def _read_env_args(data: h5py.Group, path: Path) -> dict[str, Any]:
         return {}
     try:
         env_args = json.loads(raw)
-    except (json.JSONDecodeError, TypeError) as err:
+    except (json.JSONDecodeError, TypeError, RecursionError, UnicodeDecodeError) as err:
         raise ValueError(f"{path}: data attribute env_args is not valid JSON: {err}") from None
     if not isinstance(env_args, dict):
-        raise ValueError(f"{path}: data attribute env_args must be a JSON object, got {raw!r}")
+        raise ValueError(f"{path}: data attribute env_args must be a JSON object, got {preview(raw)}")
+    for key, kind in (("env_name", str), ("env_kwargs", dict), ("type", int)):
+        if env_args.get(key) is not None and not isinstance(env_args[key], kind):
+            raise ValueError(f"{path}: env_args {key} must be a {kind.__name__}, got {preview(env_args[key])}")
     return env_args
 
 
-def _attr(attrs: h5py.AttributeManager, key: str, kind: type) -> Any:
+def _read_file(file: h5py.File, path: Path, filter_key: str | None):
+    if not isinstance(file.get("data"), h5py.Group):
+        raise ValueError(f"{path} has no 'data' group; not a robomimic-layout dataset")
+    data = file["data"]
+    env_args = _read_env_args(data, path)
+    names = _demo_names(data)
+    if filter_key is not None:
+        if f"mask/{filter_key}" not in file:
+            known = sorted(file["mask"]) if isinstance(file.get("mask"), h5py.Group) else []
+            raise ValueError(f"{path} has no filter key {filter_key!r}; known: {known}")
+        mask = _read_array(file[f"mask/{filter_key}"], f"mask/{filter_key}", strings=True)
+        wanted = {n.decode(errors="replace") if isinstance(n, bytes) else str(n) for n in mask.reshape(-1)}
+        names = [name for name in names if name in wanted]
+    if not names:
+        raise ValueError(f"{path} holds no complete demos under data/ (expected groups demo_0, demo_1, ...)")
+    observations, actions, episodes = _read_demos(data, names)
+    stored_spaces = (data.attrs.get("observation_space"), data.attrs.get("action_space"))
+    return observations, actions, episodes, env_args, stored_spaces
+
+
+MAX_COMPRESSION_RATIO = 4096
+"""Most a compressed dataset may expand on reading (deflate cannot pass 1032:1); a dataset that declares more
+elements than its stored bytes can hold is damaged, and is refused before memory is allocated for it."""
+
+
+def _read_array(node: Any, name: str, strings: bool = False) -> np.ndarray:
+    """A dataset's values, after checking it is one, holds numbers (or strings) and stores what it declares."""
+    if not isinstance(node, h5py.Dataset):
+        raise ValueError(f"{name} is not a dataset (found {type(node).__name__})")
+    kind = node.dtype.kind
+    if kind not in ("SOU" if strings else "biuf") or node.dtype.names is not None:
+        raise ValueError(f"{name} has dtype {node.dtype}; expected {'strings' if strings else 'numbers'}")
+    if node.ndim == 0 and not strings:
+        raise ValueError(f"{name} is a scalar; expected one row per step")
+    declared = node.size * node.dtype.itemsize
+    stored = node.id.get_storage_size()
+    filtered = node.id.get_create_plist().get_nfilters() > 0
+    if declared > (stored * MAX_COMPRESSION_RATIO if filtered else stored) and node.size > 0:
+        raise ValueError(f"{name} declares shape {node.shape} ({declared:,} bytes) but stores only {stored:,} bytes")
+    return node[()]
+
+
+def _check_finite(values: np.ndarray, name: str) -> None:
+    if np.issubdtype(values.dtype, np.floating) and not np.isfinite(values).all():
+        index = np.argwhere(~np.isfinite(values))[0]
+        where = f"step {index[0]}" + (f", dimension {index[1]}" if values.ndim == 2 else "")
+        raise ValueError(f"{name} has a non-finite value ({values[tuple(index)]}) at {where}")
+
+
+def _attr(attrs: h5py.AttributeManager, key: str, kind: type, demo: str) -> Any:
     value = attrs.get(key)
     if value is None:
         return None
     if isinstance(value, bytes):
-        value = value.decode()
-    return kind(value.item() if isinstance(value, np.generic) else value)
+        value = value.decode(errors="replace")
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(())[()]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if not isinstance(value, (str, int, float, bool)) or (kind is int and isinstance(value, str) and not value.isdigit()):
+        raise ValueError(f"{demo} attribute {key} must be a single {kind.__name__}, got {preview(value)}")
+    return kind(value)
 
 
 def _read_demos(data: h5py.Group, names: list[str]):
@@ -392,12 +436,14 @@ def _read_demos(data: h5py.Group, names: list[str]):
     keys: list[str] | None = None
     for name in names:
         demo = data[name]
-        actions = demo["actions"][()]
+        if not isinstance(demo, h5py.Group) or not isinstance(demo.get("obs"), h5py.Group):
+            raise ValueError(f"{name} is not a demo group with an obs/ group inside")
+        actions = _read_array(demo.get("actions"), f"{name}/actions")
         if actions.ndim == 1:
             actions = actions[:, None]
-        if np.issubdtype(actions.dtype, np.floating) and not np.isfinite(actions).all():
-            step, dim = np.argwhere(~np.isfinite(actions))[0]
-            raise ValueError(f"{name}/actions has a non-finite value ({actions[step, dim]}) at step {step}, dimension {dim}")
+        if actions.ndim != 2:
+            raise ValueError(f"{name}/actions has shape {actions.shape}; expected (T, action_dim)")
+        _check_finite(actions, f"{name}/actions")
         length = len(actions)
         demo_keys = sorted(demo["obs"].keys())
         if keys is None:
@@ -405,10 +451,15 @@ def _read_demos(data: h5py.Group, names: list[str]):
         elif demo_keys != keys:
             raise ValueError(f"{name} has obs keys {demo_keys}, but earlier demos have {keys}")
         for key in keys:
-            values = demo["obs"][key][()]
+            values = _read_array(demo["obs"].get(key), f"{name}/obs/{key}")
             if len(values) != length:
                 raise ValueError(f"{name}/obs/{key} has {len(values)} steps but {name}/actions has {length}")
+            if key in obs_parts and values.shape[1:] != obs_parts[key][0].shape[1:]:
+                raise ValueError(f"{name}/obs/{key} has shape {values.shape[1:]} per step, earlier demos {obs_parts[key][0].shape[1:]}")
+            _check_finite(values, f"{name}/obs/{key}")
             obs_parts.setdefault(key, []).append(values)
+        if action_parts and actions.shape[1] != action_parts[0].shape[1]:
+            raise ValueError(f"{name}/actions has {actions.shape[1]} dimensions, earlier demos {action_parts[0].shape[1]}")
         action_parts.append(actions)
         attrs = demo.attrs
         episodes.append(
@@ -416,10 +467,10 @@ def _read_demos(data: h5py.Group, names: list[str]):
                 name=name,
                 start=start,
                 length=length,
-                seed=_attr(attrs, "seed", int),
-                mode=_attr(attrs, "mode", str),
-                success=_attr(attrs, "success", bool),
-                source=_attr(attrs, "source", str),
+                seed=_attr(attrs, "seed", int, name),
+                mode=_attr(attrs, "mode", str, name),
+                success=_attr(attrs, "success", bool, name),
+                source=_attr(attrs, "source", str, name),
             )
         )
         start += length
@@ -428,7 +479,8 @@ def _read_demos(data: h5py.Group, names: list[str]):
 
 
 def _compact(spec: dict[str, Any]) -> dict[str, Any]:
-    """Uniform Box bounds as scalars, so an image space's attribute is a line, not 67,500 numbers per bound."""
+    """Uniform Box bounds as scalars, so an image space's attribute is a line, not 67,500 numbers per bound
+    (`space_from_json` broadcasts them back over the shape)."""
     if spec["type"] == "Box":
         low, high = np.asarray(spec["low"]), np.asarray(spec["high"])
         if low.size and (low == low.flat[0]).all() and (high == high.flat[0]).all():
@@ -440,24 +492,12 @@ def _compact(spec: dict[str, Any]) -> dict[str, Any]:
     return spec
 
 
-def _expand(spec: dict[str, Any]) -> dict[str, Any]:
-    """Inverse of `_compact`."""
-    if spec["type"] == "Box" and np.ndim(spec["low"]) == 0:
-        shape = tuple(spec["shape"])
-        return {**spec, "low": np.full(shape, spec["low"]).tolist(), "high": np.full(shape, spec["high"]).tolist()}
-    if spec["type"] == "Dict":
-        return {**spec, "spaces": {key: _expand(sub) for key, sub in spec["spaces"].items()}}
-    if spec["type"] == "Tuple":
-        return {**spec, "spaces": [_expand(sub) for sub in spec["spaces"]]}
-    return spec
-
-
 def _stored_space(raw: str | bytes | None) -> spaces.Space | None:
     if raw is None:
         return None
     try:
-        return space_from_json(_expand(json.loads(raw)))
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        return space_from_json(json.loads(raw))  # `_compact`'s scalar bounds are broadcast over the shape
+    except (json.JSONDecodeError, TypeError, ValueError, RecursionError) as err:
         raise ValueError(f"stored space attribute is not a valid space description ({err}): {str(raw)[:200]}") from None
 
 
@@ -469,10 +509,13 @@ def _resolve_spaces(env_args, stored, observations, actions, use_env):
         return obs_space, action_space, "file"
     env_name = env_args.get("env_name")
     if use_env and env_name:
+        kwargs = env_args.get("env_kwargs") or {}
         try:
-            env = gymnasium.make(env_name, **(env_args.get("env_kwargs") or {}))
+            env = gymnasium.make(env_name, **kwargs)
         except (gymnasium.error.Error, ImportError):
             env = None  # another tool's env that is not installed here: fall back to the data
+        except TypeError as err:  # the env's constructor refuses the stored keyword arguments
+            raise ValueError(f"cannot make {env_name} with the stored env_kwargs {preview(kwargs)}: {err}") from None
         if env is not None:
             env.close()
             return obs_space or env.observation_space, action_space or env.action_space, "env"

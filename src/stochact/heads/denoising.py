@@ -107,7 +107,9 @@ class DenoisingHead(Head):
         self.config: DenoisingConfig = config
         self.widths = [d.size if d.kind == "categorical" else 1 for d in spec.dims]
         self.width = encoding_width(spec.dims)
-        categorical = torch.tensor([d.kind == "categorical" for d in spec.dims]).repeat_interleave(torch.tensor(self.widths))
+        categorical = torch.tensor([d.kind == "categorical" for d in spec.dims]).repeat_interleave(
+            torch.tensor(self.widths), output_size=self.width
+        )
         self.register_buffer("categorical_columns", categorical, persistent=False)  # (E,)
         self.register_buffer("sampling_times", self.make_sampling_times(), persistent=False)  # (S,)
         self.denoiser = Denoiser(feature_dim, self.width, config)

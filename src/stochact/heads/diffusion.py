@@ -44,7 +44,9 @@ def cosine_alphas_cumprod(timesteps: int, offset: float = 0.008, max_beta: float
         return math.cos((s + offset) / (1 + offset) * math.pi / 2) ** 2
 
     betas = [min(1 - alpha_bar((k + 1) / timesteps) / alpha_bar(k / timesteps), max_beta) for k in range(timesteps)]
-    return torch.cumprod(1 - torch.tensor(betas, dtype=torch.float64), dim=0).float()
+    # On the CPU even where the architecture is built on the meta device (checkpoint checks): the DDIM steps are
+    # read back as numbers.
+    return torch.cumprod(1 - torch.tensor(betas, dtype=torch.float64, device="cpu"), dim=0).float()
 
 
 class DiffusionHead(DenoisingHead):
@@ -65,7 +67,7 @@ class DiffusionHead(DenoisingHead):
     def sampling_levels(self) -> torch.Tensor:
         """DDIM's noise levels, noisiest first: T-1 and then every T/S levels down ("trailing" spacing), (S,)."""
         steps, timesteps = self.config.sampling_steps, self.config.train_timesteps
-        return (timesteps - torch.arange(steps) * (timesteps / steps)).round().long() - 1
+        return (timesteps - torch.arange(steps, device="cpu") * (timesteps / steps)).round().long() - 1
 
     def make_sampling_times(self):
         return self.sampling_levels() / self.config.train_timesteps
