@@ -111,3 +111,30 @@ def test_cpu_generator_drives_sampling_reproducibly(saved):
     third = policy.sample(obs, generator=torch.Generator().manual_seed(6))
     np.testing.assert_array_equal(first, second)
     assert not np.array_equal(first, third)
+
+
+def test_an_absurd_config_is_refused_before_anything_is_allocated(saved):
+    _, path = saved
+    config = json.loads((path / "policy.json").read_text())
+    for hidden, match in (([100000, 100000], "hidden_sizes must be"), ([65536] * 8, "parameters, more than")):
+        config["head_config"]["hidden_sizes"] = hidden
+        (path / "policy.json").write_text(json.dumps(config))
+        with pytest.raises(ValueError, match=match) as caught:
+            stochact.load_policy(path)
+        assert "\n" not in str(caught.value)
+
+
+def test_a_header_that_lies_about_a_shape_and_non_finite_weights_are_named(saved):
+    import safetensors.torch
+
+    policy, path = saved
+    weights = path / "model.safetensors"
+    tensors = {name: t.clone() for name, t in policy.state_dict().items()}
+    name = next(k for k, t in tensors.items() if t.is_floating_point() and t.ndim == 2 and t.numel())
+    safetensors.torch.save_file({**tensors, name: torch.zeros(10**4, 10**3)}, weights)
+    with pytest.raises(ValueError, match=f"shape of {name} is \\(10000, 1000\\)"):
+        stochact.load_policy(path)
+    tensors[name][0, 0] = float("nan")
+    safetensors.torch.save_file(tensors, weights)
+    with pytest.raises(ValueError, match=f"{name} holds NaN or infinite values"):
+        stochact.load_policy(path)

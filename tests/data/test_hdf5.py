@@ -291,3 +291,24 @@ def test_nan_actions_are_refused_naming_the_episode(tmp_path):
         file["data/demo_1/actions"][3, 2] = np.nan
     with pytest.raises(ValueError, match=r"demo_1/actions has a non-finite value \(nan\) at step 3, dimension 2"):
         load_demonstrations(path)
+
+
+def test_a_dataset_declaring_more_than_it_stores_is_refused_unread(tmp_path):
+    path = tmp_path / "lift.hdf5"
+    _write_foreign_robomimic_file(path, np.random.default_rng(5))
+    with h5py.File(path, "r+") as file:
+        del file["data/demo_1/actions"]
+        file.create_dataset("data/demo_1/actions", shape=(10**10, 7), dtype=np.float64, chunks=(1, 7))
+    with pytest.raises(ValueError, match=r"demo_1/actions declares shape \(10000000000, 7\)"):
+        load_demonstrations(path)
+
+
+def test_written_strings_stay_out_of_the_global_heap(tmp_path):
+    """libhdf5 loops forever on a damaged global heap, where h5py would put `str` attributes."""
+    path = tmp_path / "demos.hdf5"
+    with DemoWriter(path, "stochact/Reach-v0", {}, observation_space=IMAGE_OBS, action_space=ARM_ACTIONS) as writer:
+        writer.add_episode(*_episode(np.random.default_rng(5), 3), seed=0, mode="left", success=True)
+    with h5py.File(path, "r") as file:
+        groups = [file["data"], file["data/demo_0"]]
+        assert all(g.attrs.get_id(key).dtype.kind != "O" for g in groups for key in g.attrs)
+    assert load_demonstrations(path)[1].episodes[0].mode == "left"

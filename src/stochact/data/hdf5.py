@@ -105,15 +105,15 @@ class DemoWriter:
             except OSError as err:
                 raise OSError(f"cannot write dataset {self.path}: {err}") from None
             data = self._file.create_group("data")
-            data.attrs["env_args"] = env_args_json
+            data.attrs["env_args"] = _fixed_text(env_args_json)
             self.num_episodes = 0
             self._next_index = 0
         self._data = data
-        data.attrs["stochact_version"] = stochact.__version__
+        data.attrs["stochact_version"] = _fixed_text(stochact.__version__)
         if observation_space is not None:
-            data.attrs["observation_space"] = json.dumps(_compact(space_to_json(observation_space)))
+            data.attrs["observation_space"] = _fixed_text(json.dumps(_compact(space_to_json(observation_space))))
         if action_space is not None:
-            data.attrs["action_space"] = json.dumps(_compact(space_to_json(action_space)))
+            data.attrs["action_space"] = _fixed_text(json.dumps(_compact(space_to_json(action_space))))
         self._update_total()
         self._file.flush()
 
@@ -169,11 +169,11 @@ class DemoWriter:
         group.create_dataset("dones", data=dones)
         group.attrs["num_samples"] = steps
         group.attrs["success"] = bool(success)
-        group.attrs["source"] = self.source
+        group.attrs["source"] = _fixed_text(self.source)
         if seed is not None:  # HDF5 attributes cannot be None: an unknown seed/mode is an absent attribute
             group.attrs["seed"] = int(seed)
         if mode is not None:
-            group.attrs["mode"] = str(mode)
+            group.attrs["mode"] = _fixed_text(str(mode))
         name = f"demo_{self._next_index}"
         self._file.move(_PARTIAL_NAME, f"data/{name}")  # the episode becomes visible only once complete
         self.num_episodes += 1
@@ -228,6 +228,13 @@ class DemoWriter:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
+
+
+def _fixed_text(text: str) -> np.bytes_:
+    """A string attribute stored at fixed length, inside the attribute itself. h5py would store a `str` in the
+    file's global heap, and libhdf5 (2.0) loops forever reading a damaged global heap: files written here have
+    none. Readers get bytes, which `json.loads` and `_attr` take as they are."""
+    return np.bytes_(text.encode("utf-8"))
 
 
 def _to_space_layout(actions: np.ndarray, space: spaces.Space) -> np.ndarray:
@@ -309,7 +316,7 @@ def load_demonstrations(
     with _open_hdf5(path, "r") as file:
         try:
             observations, actions, episodes, env_args, stored_spaces = _read_file(file, path, filter_key)
-        except (KeyError, OSError) as err:  # h5py's answer to a damaged link, header or chunk
+        except (KeyError, OSError, RuntimeError) as err:  # h5py's answers to a damaged link, header or chunk
             raise ValueError(f"{path} is damaged or incomplete: {str(err).splitlines()[0] if str(err) else err!r}") from None
 
     try:
