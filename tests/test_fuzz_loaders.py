@@ -352,11 +352,7 @@ def worker(manifest: str, first: int) -> None:
         try:
             _load(cases[index])
             outcome, message = "loaded", ""
-        except (ValueError, FileNotFoundError) as err:
-            outcome, message = type(err).__name__ if isinstance(err, FileNotFoundError) else "ValueError", str(err)
-            if type(err) not in (ValueError, FileNotFoundError):
-                message = f"[{type(err).__name__}] {message}"
-        except BaseException as err:  # anything else is a loader bug: report it, keep going
+        except BaseException as err:  # the exact type is the verdict: even a ValueError subclass escaping is a bug
             outcome, message = type(err).__name__, str(err)
         print(json.dumps({"index": index, "outcome": outcome, "message": message}), flush=True)
 
@@ -405,7 +401,7 @@ def test_damaged_checkpoints_and_datasets_load_or_fail_in_one_line(tmp_path):
     bad = [
         f"{cases[i]['kind']} {cases[i]['what']}: {r['outcome']}: {r['message'][:300]}"
         for i, r in sorted(results.items())
-        if r["outcome"] not in ALLOWED or "\n" in r["message"] or r["message"].startswith("[")
+        if r["outcome"] not in ALLOWED or "\n" in r["message"]
     ]
     assert not bad, f"{len(bad)} of {len(cases)} cases failed:\n" + "\n".join(bad)
     outcomes = [r["outcome"] for r in results.values()]
