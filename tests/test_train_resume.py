@@ -21,7 +21,7 @@ from tests.gridworld import make_grid_expert
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS, EVERY, KILL_AT = 200, 50, 130
-TRAIN = ("--steps", STEPS, "--checkpoint-every", EVERY, "--val-every", 40, "--no-progress")
+TRAIN = ("--steps", STEPS, "--checkpoint-every", EVERY, "--val-fraction", 0.2, "--val-every", 40, "--no-progress")
 
 # Runs `stochact ARGS` in a fresh process that SIGKILLs itself before its (KILL_AT + 1)-th training step: a
 # deterministic stand-in for a kill from outside, between two checkpoints.

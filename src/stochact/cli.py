@@ -143,8 +143,10 @@ def train(
         False, "--resume", help="Continue the run in --out from its last checkpoint (same dataset and options)."
     ),
     val_fraction: float = typer.Option(
-        ValidationConfig.fraction, min=0.0, max=0.99,
-        help="Share of the episodes held out for the validation loss that picks --out/best (0: none held out).",
+        0.0, min=0.0, max=0.99,
+        help="Share of the episodes held out for the validation loss that picks --out/best (e.g. 0.1). Default 0: "
+        "train on every episode, as with the paper's 10-15 demonstrations, where keeping the best by validation "
+        "loss did not help (README).",
     ),
     val_every: int = typer.Option(ValidationConfig.every, min=1, help="Steps between validation losses."),
     rollout_every: Optional[int] = typer.Option(
