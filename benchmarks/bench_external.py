@@ -24,6 +24,10 @@ TASKS = ("gymnasium_robotics:FetchPickAndPlace-v4", "gymnasium_robotics:FetchPus
 METHODS = ("deterministic", "independent", "autoregressive", "variational")
 EVAL_SEED = 10_000
 """Evaluation episodes use seeds from here on, never a demonstration's."""
+DEMOS = 50
+"""Demonstrations per task, all from episode seeds 0, 1, ..."""
+STEPS = 3000
+"""Adam steps per training run."""
 
 
 def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict) -> dict:
@@ -61,8 +65,8 @@ def main() -> None:
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--demos", type=int, default=50)
-    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--demos", type=int, default=DEMOS)
+    parser.add_argument("--steps", type=int, default=STEPS)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--policy-kwargs", default="{}", help="JSON overrides for make_policy, applied where a method has them.")
     parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")

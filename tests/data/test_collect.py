@@ -36,6 +36,9 @@ def test_episodes_are_seeded_recorded_and_reproducible(tmp_path):
     for episode in info.episodes:
         np.testing.assert_array_equal(demos.observations[episode.start], [0, 0])
         assert tuple(demos.actions[episode.start]) == ((1, 0) if episode.mode == "right" else (0, 1))
+    with h5py.File(tmp_path / "a.hdf5") as file:  # robomimic's next_obs: where each action led, the goal last
+        demo = file["data/demo_0"]
+        np.testing.assert_array_equal(demo["next_obs/observation"][()], demo["obs/observation"][()] + demo["actions"][()])
 
 
 def test_expert_seed_is_a_separate_stream():

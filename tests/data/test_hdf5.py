@@ -92,6 +92,24 @@ def test_array_observations_and_continuous_actions(tmp_path):
     assert info.action_space == action_space
 
 
+def test_final_observation_gives_robomimic_next_obs(tmp_path):
+    path = tmp_path / "car.hdf5"
+    obs = [np.full(8, t, np.float32) for t in range(5)]
+    with DemoWriter(path, "stochact/LineFollow-v0", {}) as writer:
+        writer.add_episode(obs, np.zeros((5, 2), np.float32), np.zeros(5), seed=0, mode=None, success=True,
+                           final_observation=np.full(8, 5, np.float32))
+        writer.add_episode(obs, np.zeros((5, 2), np.float32), np.zeros(5), seed=1, mode=None, success=True)
+        with pytest.raises(ValueError, match="layout"):
+            writer.add_episode(obs, np.zeros((5, 2), np.float32), np.zeros(5), seed=2, mode=None, success=True,
+                               final_observation=np.zeros(3, np.float32))
+    with h5py.File(path) as file:
+        next_obs = file[f"data/demo_0/next_obs/{ARRAY_OBS_KEY}"][()]
+        np.testing.assert_array_equal(next_obs[:, 0], [1, 2, 3, 4, 5])  # obs[t + 1], then the final one
+        assert "next_obs" not in file["data/demo_1"] and sorted(file["data"]) == ["demo_0", "demo_1"]
+    demos, _ = load_demonstrations(path)
+    assert len(demos) == 10  # next_obs is robomimic's; our reader takes obs/ only
+
+
 def test_append_continues_numbering_and_rejects_another_task(tmp_path):
     path = tmp_path / "demos.hdf5"
     rng = np.random.default_rng(2)

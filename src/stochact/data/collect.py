@@ -87,7 +87,7 @@ def collect(
                     )
                 episode_seed = seed + attempts
                 attempts += 1
-                observations, actions, rewards, info = run_expert_episode(env, episode_seed, expert_fn)
+                observations, actions, rewards, info, final = run_expert_episode(env, episode_seed, expert_fn)
                 judged = judgement_in(info).success
                 if require_success and judged is None:
                     raise ValueError(
@@ -98,7 +98,9 @@ def collect(
                 if require_success and not success:
                     continue
                 mode = info.get("mode")
-                writer.add_episode(observations, actions, rewards, seed=episode_seed, mode=mode, success=success)
+                writer.add_episode(
+                    observations, actions, rewards, seed=episode_seed, mode=mode, success=success, final_observation=final
+                )
                 successes += success
                 samples += len(actions)
                 modes[str(mode)] += 1
@@ -128,12 +130,18 @@ def env_action(action: np.ndarray, space: gymnasium.spaces.Space):
     return ActionSpec(space).unflatten(action)
 
 
+def _copy_observation(obs):
+    """A copy: an env may hand out the same buffer every step."""
+    return {k: np.array(v) for k, v in obs.items()} if isinstance(obs, dict) else np.array(obs)
+
+
 def run_expert_episode(
     env: gymnasium.Env,
     episode_seed: int,
     expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
 ):
-    """One demonstrator episode: (observations before each action, actions (T, D), rewards (T,), final info).
+    """One demonstrator episode: (observations before each action, actions (T, D), rewards (T,), final info,
+    the observation after the last action).
 
     The info's "mode" is the env's, or else the mode the demonstrator chose (`Expert.mode`)."""
     obs, info = env.reset(seed=episode_seed)
@@ -142,12 +150,11 @@ def run_expert_episode(
     observations, actions, rewards = [], [], []
     while True:
         action = np.asarray(expert.act()).reshape(-1)  # (D,)
-        # Copy: an env may hand out the same buffer every step.
-        observations.append({k: np.array(v) for k, v in obs.items()} if isinstance(obs, dict) else np.array(obs))
+        observations.append(_copy_observation(obs))
         actions.append(action)
         obs, reward, terminated, truncated, info = env.step(env_action(action, env.action_space))
         rewards.append(float(reward))
         if terminated or truncated:
             if info.get("mode") is None and expert.mode is not None:  # an env that cannot tell the mode
                 info = {**info, "mode": expert.mode}
-            return observations, np.stack(actions).reshape(len(actions), -1), np.asarray(rewards), info
+            return observations, np.stack(actions).reshape(len(actions), -1), np.asarray(rewards), info, _copy_observation(obs)

@@ -7,6 +7,7 @@ In short::
                                       observation_space / action_space (JSON, optional; stochact's own)
     data/demo_<i>/             attrs: num_samples (T), seed, mode, success, source (each optional on read)
     data/demo_<i>/obs/<key>    (T, ...) the observation *before* action t; uint8 images (T, H, W, C)
+    data/demo_<i>/next_obs/<key>  (T, ...) the observation *after* action t (when the writer was given the last one)
     data/demo_<i>/actions      (T, action_dim)
     data/demo_<i>/rewards      (T,)
     data/demo_<i>/dones        (T,) 1 at the episode's last step
@@ -130,11 +131,14 @@ class DemoWriter:
         seed: int | None,
         mode: str | None,
         success: bool,
+        final_observation: Mapping[str, np.ndarray] | np.ndarray | None = None,
     ) -> str:
         """Write one episode and flush; returns its group name (`demo_<i>`).
 
-        `observations[t]` is the observation the action `actions[t]` was taken in (T of them; the final
-        observation after the last action is not stored). `rewards[t]` followed `actions[t]`.
+        `observations[t]` is the observation the action `actions[t]` was taken in (T of them). `rewards[t]`
+        followed `actions[t]`. Given `final_observation` (the one after the last action), the episode also gets
+        robomimic's `next_obs/`, which robomimic's SequenceDataset loads by default and its offline-RL
+        algorithms train on; without it robomimic reads the file only with `load_next_obs=False`.
         """
         if self._file is None or not self._file.id.valid:
             raise ValueError(f"DemoWriter for {self.path} is closed")
@@ -152,16 +156,17 @@ class DemoWriter:
             )
         obs = self._stack_observations(observations)
         actions = self._check_spaces(obs, actions)
+        next_obs = None
+        if final_observation is not None:
+            final = self._stack_observations([final_observation])
+            next_obs = {key: np.concatenate([values[1:], final[key]]) for key, values in obs.items()}
 
         if _PARTIAL_NAME in self._file:
             del self._file[_PARTIAL_NAME]
         group = self._file.create_group(_PARTIAL_NAME)
-        obs_group = group.create_group("obs")
-        for key, values in obs.items():
-            if values.dtype == np.uint8 and values.ndim == 4:  # images (T, H, W, C): one chunk per frame
-                obs_group.create_dataset(key, data=values, chunks=(1, *values.shape[1:]), **_IMAGE_COMPRESSION)
-            else:
-                obs_group.create_dataset(key, data=values)
+        _write_observations(group.create_group("obs"), obs)
+        if next_obs is not None:
+            _write_observations(group.create_group("next_obs"), next_obs)
         group.create_dataset("actions", data=actions)
         group.create_dataset("rewards", data=rewards)
         dones = np.zeros(steps, dtype=np.int64)
@@ -228,6 +233,14 @@ class DemoWriter:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
+
+
+def _write_observations(group: h5py.Group, observations: dict[str, np.ndarray]) -> None:
+    for key, values in observations.items():
+        if values.dtype == np.uint8 and values.ndim == 4:  # images (T, H, W, C): one chunk per frame
+            group.create_dataset(key, data=values, chunks=(1, *values.shape[1:]), **_IMAGE_COMPRESSION)
+        else:
+            group.create_dataset(key, data=values)
 
 
 def _to_space_layout(actions: np.ndarray, space: spaces.Space) -> np.ndarray:

@@ -89,7 +89,7 @@ class Recorder:
     def _save(self) -> None:
         name = self.writer.add_episode(
             self.observations, np.stack(self.actions), self.rewards,
-            seed=self.seed, mode=self.info.get("mode"), success=self.success,
+            seed=self.seed, mode=self.info.get("mode"), success=self.success, final_observation=self.obs,
         )
         self.saved += 1
         self._next(f"saved {name} ({len(self.actions)} steps, {'success' if self.success else 'failure'})",
