@@ -284,8 +284,82 @@ def pooled(records: list[dict[str, Any]]) -> dict[str, Any]:
         "per_seed": [r["success_rate"] for r in records],
         "completion_time_s": round(float(np.mean(times)), 2) if times else None,
         "train_s": round(float(np.mean([r["train_s"] for r in records])), 1),
-        "latency_ms": round(float(np.mean([r["latency_ms"] for r in records])), 3),
+        "latency_ms": round(float(np.mean([r["latency_ms"] for r in records])), 3) if "latency_ms" in records[0] else None,
     }
+
+
+# ----------------------------------------------------------------------------------------------- the table
+OUR_RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results" / "results.json"
+
+
+def our_heads(task: str, results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """The committed reproduction's cells of `task`, per method, as records `pooled` takes."""
+    methods: dict[str, list[dict[str, Any]]] = {}
+    for entry in results["cells"]:
+        cell, result = entry["cell"], entry["result"]
+        if cell["task"] == task:
+            methods.setdefault(cell["method"], []).append({
+                "successes": result["successes"], "episodes": result["episodes"], "success_rate": result["success_rate"],
+                "completion_time_mean_s": result["completion_time_mean_s"], "train_s": result["train_seconds"],
+                "eval_seed": result["seed"],
+            })
+    return methods
+
+
+def our_latency_ms(task: str, method: str, out: Path) -> float:
+    """Batch-1 latency of one of our heads with the reproduction's architecture (weights do not change it)."""
+    import torch
+
+    import stochact
+    from stochact.data.hdf5 import load_demonstrations
+    from stochact.reproduce import TASKS
+
+    torch.set_num_threads(1)
+    demos, info = load_demonstrations(out / "data" / f"{task}-seed0.hdf5")
+    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=0, **TASKS[task].policy_kwargs)
+    policy.eval()
+    generator = torch.Generator().manual_seed(0)
+    batch_of_one = (lambda o: {k: v[None] for k, v in o.items()}) if isinstance(demos.observations, dict) else (lambda o: o[None])
+    return batch_one_latency_ms(lambda o: policy.sample(batch_of_one(o), generator=generator),
+                                demo_observations(demos, LATENCY_CALLS))
+
+
+def _row(name: str, stats: dict[str, Any], time_metric: bool) -> str:
+    low, high = stats["ci95"]
+    per_seed = ", ".join(f"{rate:.0%}" for rate in stats["per_seed"])
+    finish = ""
+    if time_metric:
+        finish = f" {stats['completion_time_s']:.1f} |" if stats["completion_time_s"] is not None else " — |"
+    return (f"| {name} | {stats['seeds']} | {stats['success']:.1%} [{low:.0%}, {high:.0%}] | {per_seed} |{finish} "
+            f"{stats['train_s']:.0f} | {stats['latency_ms']:.2f} |")
+
+
+def write_table(log: Path, path: Path) -> None:
+    """docs/results/peers.md's table: our heads (results.json) beside the robomimic cells in `log`."""
+    from stochact.reproduce import TASKS
+
+    results = json.loads(OUR_RESULTS.read_text())
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    lines = []
+    for task in [*FIRST_TASKS, *(t for t in TASKS if t not in FIRST_TASKS)]:
+        time_metric = TASKS[task].metric == "time"
+        extra = " mean time to finish (s) |" if time_metric else ""
+        lines += ["", f"### {task}", "",
+                  f"| policy | seeds | success [95% CI] | per seed |{extra} train s / run | batch-1 ms |",
+                  "|---|---|---|---|" + ("---|" if time_metric else "") + "---|---|"]
+        for method, mine in our_heads(task, results).items():
+            stats = {**pooled(mine), "latency_ms": our_latency_ms(task, method, log.parent)}
+            lines.append(_row(f"stochact {method}", stats, time_metric))
+        for variant in VARIANTS:
+            cells = sorted((r for r in records if r["task"] == task and r["variant"] == variant), key=lambda r: r["seed"])
+            done = [r for r in cells if "error" not in r]
+            if done:
+                lines.append(_row(f"robomimic {variant}", pooled(done), time_metric))
+            for failed in (r for r in cells if "error" in r):
+                lines.append(f"| robomimic {variant} seed {failed['seed']} | could not run: {failed['error']} |")
+            if not cells:
+                lines.append(f"| robomimic {variant} | not run (the grid's time ran out) |")
+    path.write_text("\n".join(lines[1:]) + "\n")
 
 
 def main() -> None:
@@ -301,8 +375,6 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "cells.jsonl"
     if args.markdown is not None:
-        from peer_table import write_table
-
         write_table(log, args.markdown)
         return
 
@@ -317,6 +389,8 @@ def main() -> None:
     else:
         tasks = [*FIRST_TASKS, *(t for t in TASKS if t not in FIRST_TASKS)] if args.tasks == "ours" else args.tasks.split(",")
         jobs = our_cells(tasks, variants, args.seeds, args.episodes, args.out)
+        # Seed 0 of every first task before any second seed: a grid cut short still covers those tasks.
+        jobs.sort(key=lambda job: (job[0].task not in FIRST_TASKS, job[0].seed, tasks.index(job[0].task)))
     done = {(r["task"], r["variant"], r["seed"]) for r in map(json.loads, log.read_text().splitlines())} if log.is_file() else set()
     records = []
     for cell, dataset in jobs:
