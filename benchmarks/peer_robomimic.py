@@ -41,6 +41,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "bc_vae_categorical": {"vae.enabled": True, "vae.prior.use_categorical": True},
 }
 """robomimic's `bc` algorithm and its stochastic policies, each with robomimic's defaults for everything else."""
+LEARNING_RATE_CHECK: dict[str, dict[str, Any]] = {
+    "bc_gmm_lr1e-3": {"gmm.enabled": True, "optim_params.policy.learning_rate.initial": 1e-3},
+}
+"""Not robomimic's default: its GMM at our heads' learning rate (its 1e-4 is tuned for 200k steps, not 3000)."""
+CONFIGS = {**VARIANTS, **LEARNING_RATE_CHECK}
 
 STEPS_PER_EPOCH = 100
 """robomimic's default `experiment.epoch_every_n_steps`; epochs = our gradient steps / this."""
@@ -78,7 +83,7 @@ def robomimic_config(variant: str, dataset: Path, obs_keys: list[str], steps: in
         raise ValueError(f"steps must be a multiple of {STEPS_PER_EPOCH} (robomimic trains in epochs), got {steps}")
     config = config_factory("bc")
     with config.values_unlocked():
-        for path, value in VARIANTS[variant].items():
+        for path, value in CONFIGS[variant].items():
             *parents, leaf = path.split(".")
             node = config.algo
             for parent in parents:
@@ -214,6 +219,7 @@ def demo_observations(demos, count: int) -> list:
 
 def run_cell(cell: PeerCell, dataset: Path, work: Path) -> dict[str, Any]:
     import torch
+    from gymnasium import spaces
 
     from stochact.data.hdf5 import load_demonstrations
     from stochact.evaluate import evaluate
@@ -228,6 +234,10 @@ def run_cell(cell: PeerCell, dataset: Path, work: Path) -> dict[str, Any]:
     train_s = time.perf_counter() - start
     policy = RobomimicPolicy(rollout_policy, info.observation_space, info.action_space)
     latency_ms = batch_one_latency_ms(policy.act, demo_observations(demos, LATENCY_CALLS))
+    match = None
+    if isinstance(info.action_space, spaces.MultiDiscrete):  # categorical actions: how often a draw repeats the demonstrated action
+        match = float(np.mean([np.array_equal(policy.act(obs), action)
+                               for obs, action in zip(demo_observations(demos, len(demos)), demos.actions)]))
     policy.reseed(cell.eval_seed)
     result = evaluate(policy, cell.env_id, cell.env_kwargs, episodes=cell.episodes, seed=cell.eval_seed, num_envs=1,
                       fidelity=None)
@@ -237,6 +247,7 @@ def run_cell(cell: PeerCell, dataset: Path, work: Path) -> dict[str, Any]:
         "episodes": cell.episodes, "successes": result.successes, "success_rate": result.success_rate,
         "completion_time_mean_s": result.completion_time_mean_s, "failures": result.failures,
         "train_s": round(train_s, 1), "latency_ms": round(latency_ms, 3),
+        "demo_action_match": None if match is None else round(match, 3),
     }
 
 
@@ -290,6 +301,19 @@ def pooled(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------------------------- the table
 OUR_RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results" / "results.json"
+TABLE_HEADER = """# stochact's heads beside robomimic 0.3.0's BC policies
+
+Written by `python benchmarks/peer_robomimic.py --out OUT --markdown docs/results/peers.md` from the grid's
+`OUT/cells.jsonl`; how the grid ran, and what the figures say, is in docs/peers.md. Every policy is trained on the
+same demonstrations (the reproduction's: 15 per arm task, 10 per car task, per seed) for the same number of
+gradient steps at batch 64, and evaluated on the same 50 episode seeds per training seed with the same success
+judgement. Success is pooled over the seeds run, with its 95% Wilson interval. stochact's rows are the committed
+reproduction (docs/results/results.json; training time there is from a run with 2 workers on 2 shared cores);
+robomimic's were trained with 1 worker on the same 2 shared cores, so their times are inflated by the load too.
+Batch-1 latency is the median time of one action on demonstration observations, one thread, measured here for
+both (stochact's on its untrained heads of the same architecture). On the arm tasks (MultiDiscrete actions)
+robomimic is given each index as a continuous value scaled to [-1, 1], rounded to the nearest index at execution.
+"""
 
 
 def our_heads(task: str, results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
@@ -350,16 +374,16 @@ def write_table(log: Path, path: Path) -> None:
         for method, mine in our_heads(task, results).items():
             stats = {**pooled(mine), "latency_ms": our_latency_ms(task, method, log.parent)}
             lines.append(_row(f"stochact {method}", stats, time_metric))
-        for variant in VARIANTS:
+        for variant in CONFIGS:
             cells = sorted((r for r in records if r["task"] == task and r["variant"] == variant), key=lambda r: r["seed"])
             done = [r for r in cells if "error" not in r]
             if done:
                 lines.append(_row(f"robomimic {variant}", pooled(done), time_metric))
             for failed in (r for r in cells if "error" in r):
                 lines.append(f"| robomimic {variant} seed {failed['seed']} | could not run: {failed['error']} |")
-            if not cells:
+            if not cells and variant in VARIANTS:
                 lines.append(f"| robomimic {variant} | not run (the grid's time ran out) |")
-    path.write_text("\n".join(lines[1:]) + "\n")
+    path.write_text(TABLE_HEADER + "\n".join(lines) + "\n")
 
 
 def main() -> None:
@@ -379,9 +403,9 @@ def main() -> None:
         return
 
     variants = [v for v in args.variants.split(",") if v]
-    unknown = [v for v in variants if v not in VARIANTS]
+    unknown = [v for v in variants if v not in CONFIGS]
     if unknown:
-        raise SystemExit(f"unknown variant(s) {unknown}; known: {', '.join(VARIANTS)}")
+        raise SystemExit(f"unknown variant(s) {unknown}; known: {', '.join(CONFIGS)}")
     from stochact.reproduce import TASKS
 
     if args.tasks == "fetch":
