@@ -75,10 +75,8 @@ class ActionBins(nn.Module):
                 parts.append(spaces.Discrete(self.num_bins))
                 if config.bin_offsets:
                     parts.append(spaces.Box(-np.inf, np.inf, (1,), np.float32))
-            elif dim.kind == "categorical":
-                parts.append(spaces.Discrete(dim.size))
             else:
-                parts.append(spaces.Box(dim.low, dim.high, (1,), np.float32))
+                parts.append(dim.space())
         self.head_spec = spec if not self.binned else ActionSpec(spaces.Tuple(parts))
         edges = np.zeros((len(self.binned), self.num_bins + 1), dtype=np.float32)
         for row, i in enumerate(self.binned):

@@ -135,6 +135,10 @@ def train(
     seed: int = typer.Option(0, help="Seeds the weights and the batches."),
     batch_size: int = typer.Option(64, min=1),
     lr: float = typer.Option(1e-3, min=0.0),
+    policy_kwargs: str = typer.Option(
+        "{}", help='JSON options for `stochact.make_policy` (encoder, action, chunking and head fields), e.g. '
+        '\'{"chunk_size": 8}\' to predict and execute chunks of 8 actions.',
+    ),
     tensorboard: Optional[Path] = typer.Option(None, help="Also log the training metrics for TensorBoard to this folder."),
     checkpoint_every: int = typer.Option(
         DEFAULT_CHECKPOINT_EVERY, min=1, help="Steps between the resumable checkpoints in --out/last."
@@ -182,10 +186,11 @@ def train(
             _writable_dir(tensorboard)
             if importlib.util.find_spec("tensorboard") is None:
                 raise ValueError("--tensorboard needs the tensorboard package: pip install 'stochact[formats]'")
+        options = _json_object(policy_kwargs, "--policy-kwargs")
         budget = parse_size(memory_budget) if memory_budget is not None else None
         demos, info = load_training_data(dataset, streaming=streaming, memory_budget=budget)
         validation = _validation_config(info.env_args, val_fraction, val_every, rollout_every, rollout_episodes)
-        policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
+        policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **options)
         history = stochact.train(
             policy, demos, steps=steps, batch_size=batch_size, seed=seed, lr=lr, log_path=out / METRICS_FILE,
             progress=progress, tensorboard_dir=tensorboard, episode_index=info.episode_index(), validation=validation,
@@ -204,6 +209,7 @@ def train(
             "steps": steps,
             "seed": seed,
             "val_fraction": val_fraction,
+            "policy_kwargs": options,
         }
         for folder in (out, out / BEST):
             if folder.is_dir():

@@ -23,6 +23,7 @@ from gymnasium import spaces
 from torch import nn
 
 from stochact.action_bins import ActionBins, ActionConfig
+from stochact.chunking import ChunkActor, ChunkConfig
 from stochact.encoders import EncoderConfig, ObservationEncoder
 from stochact.heads import HEADS, HeadConfig, head_class
 from stochact.spaces import ActionSpec, Observation, ObservationSpec, preview, space_from_json, space_to_json
@@ -41,7 +42,12 @@ MAX_CONFIG_BYTES = 2**26
 
 
 class Policy(nn.Module):
-    """Numpy in, numpy out: `sample` and `log_prob` take batches in the env's layout."""
+    """Numpy in, numpy out: `sample` and `log_prob` take batches in the env's layout.
+
+    With `ChunkConfig.chunk_size` H > 1 the head models a chunk of H consecutive actions as one action of H x D'
+    dimensions (`stochact.chunking`). `sample` and `sample_many` stay stateless and return each fresh chunk's first
+    action; `actor` executes whole chunks across steps.
+    """
 
     def __init__(
         self,
@@ -51,6 +57,7 @@ class Policy(nn.Module):
         encoder_config: EncoderConfig | None = None,
         head_config: HeadConfig | None = None,
         action_config: ActionConfig | None = None,
+        chunk_config: ChunkConfig | None = None,
     ):
         super().__init__()
         head_type = head_class(method)
@@ -64,9 +71,10 @@ class Policy(nn.Module):
         if not isinstance(self.head_config, head_type.config_class):
             raise ValueError(f"method {method!r} needs a {head_type.config_class.__name__}, got {type(self.head_config).__name__}")
         self.action_config = action_config or ActionConfig()
+        self.chunk_config = chunk_config or ChunkConfig()
         use_bins = self.action_config.continuous == "bins" or (self.action_config.continuous == "auto" and head_type.takes_bins)
         self.action_bins = ActionBins(self.action_spec, self.action_config, use_bins)
-        head_spec = self.action_bins.head_spec
+        head_spec = self.action_bins.head_spec.repeated(self.chunk_size)
         self.encoder = ObservationEncoder(self.obs_spec, self.encoder_config)
         self.head = head_type(self.encoder.feature_dim, head_spec, self.head_config)
         # Continuous head dimensions are standardised with the demonstrations' statistics; categorical ones pass.
@@ -79,28 +87,54 @@ class Policy(nn.Module):
     def device(self) -> torch.device:
         return self.action_mean.device
 
+    @property
+    def chunk_size(self) -> int:
+        return self.chunk_config.chunk_size
+
     def observation_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]:
         """Validate a numpy batch and move it to the policy's device (images stay uint8)."""
         return {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
 
     def action_tensor(self, actions: Any) -> torch.Tensor:
-        """Validate env-layout actions and return them in the head's layout (see `to_head`)."""
-        return self.to_head(torch.as_tensor(self.action_spec.to_model(actions), device=self.device))
+        """Validate env-layout actions (B, *action), or chunks (B, H, *action) for chunk_size H > 1, and return
+        them in the head's layout (see `to_head`)."""
+        if self.chunk_size == 1:
+            return self.to_head(torch.as_tensor(self.action_spec.to_model(actions), device=self.device))
+        chunks = np.asarray(actions)
+        if chunks.ndim < 2 or chunks.shape[1] != self.chunk_size:
+            raise ValueError(f"a chunk_size {self.chunk_size} policy takes action chunks (batch, {self.chunk_size}, ...), "
+                             f"got shape {chunks.shape}")
+        steps = self.action_spec.to_model(chunks.reshape(-1, *chunks.shape[2:]))  # (B * H, D)
+        return self.to_head(torch.as_tensor(steps, device=self.device).reshape(len(chunks), self.chunk_size, -1))
 
     def to_head(self, actions: torch.Tensor) -> torch.Tensor:
-        """Model-layout actions (B, D) -> the head's (B, D'): binned where configured, continuous entries standardised."""
-        return (self.action_bins.encode(actions) - self.action_mean) / self.action_std
+        """Model-layout actions (B, D), or chunks (B, H, D) for chunk_size H > 1 -> the head's (B, H * D'): binned
+        where configured, continuous entries standardised."""
+        expected = 2 if self.chunk_size == 1 else 3
+        if actions.dim() != expected or (expected == 3 and actions.shape[1] != self.chunk_size):
+            what = "actions (batch, D)" if expected == 2 else f"chunks (batch, {self.chunk_size}, D)"
+            raise ValueError(f"the head takes model-layout {what}, got shape {tuple(actions.shape)}")
+        steps = self.action_bins.encode(actions.reshape(-1, actions.shape[-1]))  # (B * H, D')
+        return (steps.reshape(len(actions), -1) - self.action_mean) / self.action_std
+
+    def to_model_chunks(self, values: torch.Tensor) -> np.ndarray:
+        """The head's output (B, H * D') -> float chunks (B, H, D) in the model layout (category indices and values;
+        `action_spec.from_model` turns one step of them into env actions)."""
+        steps = (values * self.action_std + self.action_mean).reshape(len(values) * self.chunk_size, -1)  # (B * H, D')
+        return self.action_bins.decode(steps).reshape(len(values), self.chunk_size, -1).cpu().numpy()
 
     def from_head(self, values: torch.Tensor) -> np.ndarray:
-        """The head's output (B, D') -> actions in the action space's dtype and layout."""
-        return self.action_spec.from_model(self.action_bins.decode(values * self.action_std + self.action_mean).cpu().numpy())
+        """The head's output (B, H * D') -> each chunk's first action, in the action space's dtype and layout (the
+        action itself for chunk_size 1)."""
+        return self.action_spec.from_model(self.to_model_chunks(values)[:, 0])
 
     def fit_normalization(self, observations: dict[str | None, torch.Tensor], actions: torch.Tensor) -> None:
-        """Statistics from the demonstrations (`actions` in model layout): vector standardisation, bin edges, the
-        head's continuous standardisation and, on first fit, the head's data-dependent initialisation."""
+        """Statistics from the demonstrations (`actions` in model layout, chunks (N, H, D) for chunk_size H > 1):
+        vector standardisation, bin edges (from each row's own action), the head's continuous standardisation and,
+        on first fit, the head's data-dependent initialisation."""
         self.encoder.fit_normalization(self.encoder.vectors(observations).float())
-        self.action_bins.fit(actions)
-        head_actions = self.action_bins.encode(actions)
+        self.action_bins.fit(actions if self.chunk_size == 1 else actions[:, 0])
+        head_actions = self.action_bins.encode(actions.reshape(-1, actions.shape[-1])).reshape(len(actions), -1)
         continuous = torch.as_tensor(~self.head.spec.categorical_mask, device=self.device)
         mean, std = head_actions.mean(dim=0), head_actions.std(dim=0, unbiased=False)
         std = torch.where(std > 1e-6, std, torch.ones_like(std))
@@ -118,9 +152,26 @@ class Policy(nn.Module):
         single = self._is_unbatched(observations)
         if single:
             observations = _add_batch_axis(observations)
-        features = self.encoder(self.observation_tensors(observations))
-        actions = self.from_head(self.head.sample(features, generator))
+        actions = self.action_spec.from_model(self.draw_chunks(observations, generator)[:, 0])
         return actions[0] if single else actions
+
+    @torch.inference_mode()
+    def draw_chunks(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
+        """One chunk per observation of the batch, (B, H, D) floats in the model layout (see `to_model_chunks`)."""
+        features = self.encoder(self.observation_tensors(observations))
+        return self.to_model_chunks(self.head.sample(features, generator))
+
+    def sample_chunk(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
+        """One chunk of H actions per observation of the batch: (B, H, *action shape) in the action space's dtype
+        and layout (flat (B, H, D) for a Tuple space)."""
+        chunks = self.draw_chunks(observations, generator)  # (B, H, D)
+        actions = self.action_spec.from_model(chunks.reshape(-1, chunks.shape[-1]))
+        return actions.reshape(len(chunks), self.chunk_size, *actions.shape[1:])
+
+    def actor(self, num_envs: int = 1) -> ChunkActor:
+        """A stateful actor for `num_envs` env slots that executes this policy's chunks across steps; call its
+        `reset(slot)` whenever that slot's env starts an episode."""
+        return ChunkActor(self, num_envs)
 
     @torch.inference_mode()
     def sample_many(self, observations: Observation, n: int, generator: torch.Generator | None = None) -> np.ndarray:
@@ -150,7 +201,8 @@ class Policy(nn.Module):
 
     @torch.inference_mode()
     def log_prob(self, observations: Observation, actions: Any) -> np.ndarray:
-        """log p(a|o) per row where the head makes it tractable; the ELBO (a lower bound) for `variational`.
+        """log p(a|o) per row where the head makes it tractable; the ELBO (a lower bound) for `variational`. A
+        chunked policy scores whole chunks (B, H, *action).
 
         Continuous dimensions are densities of the standardised action (a constant shift per dataset); a binned
         dimension contributes the probability of its bin.
@@ -171,6 +223,7 @@ class Policy(nn.Module):
             "encoder_config": dataclasses.asdict(self.encoder_config),
             "head_config": dataclasses.asdict(self.head_config),
             "action_config": dataclasses.asdict(self.action_config),
+            "chunk_config": dataclasses.asdict(self.chunk_config),
             "observation_space": space_to_json(self.observation_space),
             "action_space": space_to_json(self.action_space),
         }
@@ -243,15 +296,17 @@ def _json_fits(value: Any, hint: Any) -> bool:
 
 
 def policy_options(method: str) -> set[str]:
-    """The option names `make_policy` takes for `method` (encoder, action representation and head fields)."""
-    configs = (EncoderConfig, ActionConfig, head_class(method).config_class)
+    """The option names `make_policy` takes for `method` (encoder, action representation, chunking and head
+    fields)."""
+    configs = (EncoderConfig, ActionConfig, ChunkConfig, head_class(method).config_class)
     return {f.name for config in configs for f in dataclasses.fields(config)}
 
 
 def make_policy(
     method: str, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0, **overrides: Any
 ) -> Policy:
-    """Build a policy; `overrides` set fields of `EncoderConfig`, `ActionConfig` or the method's head config by name.
+    """Build a policy; `overrides` set fields of `EncoderConfig`, `ActionConfig`, `ChunkConfig` or the method's head
+    config by name (e.g. `chunk_size=8`).
 
     Weights are initialised from `seed` without touching the caller's global torch RNG.
     """
@@ -259,15 +314,17 @@ def make_policy(
     encoder_fields = {f.name for f in dataclasses.fields(EncoderConfig)}
     head_fields = {f.name for f in dataclasses.fields(head_type.config_class)}
     action_fields = {f.name for f in dataclasses.fields(ActionConfig)}
+    chunk_fields = {f.name for f in dataclasses.fields(ChunkConfig)}
     valid = policy_options(method)
     if unknown := set(overrides) - valid:
         raise ValueError(f"unknown option(s) {sorted(unknown)} for method {method!r}; valid options: {sorted(valid)}")
     encoder_config = EncoderConfig(**{k: v for k, v in overrides.items() if k in encoder_fields})
     head_config = head_type.config_class(**{k: v for k, v in overrides.items() if k in head_fields})
     action_config = ActionConfig(**{k: v for k, v in overrides.items() if k in action_fields})
+    chunk_config = ChunkConfig(**{k: v for k, v in overrides.items() if k in chunk_fields})
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return Policy(method, observation_space, action_space, encoder_config, head_config, action_config)
+        return Policy(method, observation_space, action_space, encoder_config, head_config, action_config, chunk_config)
 
 
 def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:
@@ -336,6 +393,7 @@ def _policy_from_config(config: dict[str, Any], path: Path) -> Policy:
         _build_config(EncoderConfig, config.get("encoder_config"), "encoder"),
         _build_config(head_type.config_class, config.get("head_config"), f"{method} head"),
         _build_config(ActionConfig, config.get("action_config", {}), "action"),
+        _build_config(ChunkConfig, config.get("chunk_config", {}), "chunk"),
     )
 
 

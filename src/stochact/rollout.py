@@ -3,8 +3,9 @@
 Autoreset is disabled: every env slot is reset explicitly with the next episode's seed (seed + i), so the
 evaluated seeds are exactly seed, ..., seed + episodes - 1 whatever the number of workers, and each episode
 is recorded from its final step's info before the slot is reset. The policy is called once per step on the
-whole batch. (Its random draws depend on the batch layout, so results are reproducible for a fixed
-`num_envs`, not across different ones.) Workers are started with "spawn" (a forked MuJoCo GL context or
+whole batch, through its `actor` where it has one (a `stochact.Policy` does: it executes action chunks, and each
+slot's pending actions are dropped when the slot resets). (Its random draws depend on the batch layout, so results
+are reproducible for a fixed `num_envs`, not across different ones.) Workers are started with "spawn" (a forked MuJoCo GL context or
 torch thread pool is unsafe), so a script that evaluates with more than one env needs Python's
 `if __name__ == "__main__":` guard.
 """
@@ -26,12 +27,37 @@ from stochact.success import JUDGEMENT_KEY, NOT_REPORTED, failure_reason
 
 
 class SamplingPolicy(Protocol):
-    """What evaluation needs from a policy (`stochact.make_policy` / `load_policy` return one)."""
+    """What evaluation needs from a policy (`stochact.make_policy` / `load_policy` return one). A policy may also
+    have `actor(num_envs)`, returning an `Actor` that rollouts act through."""
 
     observation_space: spaces.Space
     action_space: spaces.Space
 
     def sample(self, observations: Any, generator: torch.Generator | None = None) -> np.ndarray: ...
+
+
+class Actor(Protocol):
+    """Acts in a batch of env slots across steps (`stochact.chunking.ChunkActor`)."""
+
+    def act(self, observations: Any, generator: torch.Generator | None = None) -> np.ndarray: ...
+
+    def reset(self, slot: int) -> None: ...
+
+
+class _StatelessActor:
+    """The `Actor` of a policy without one: a fresh `sample` every step."""
+
+    def __init__(self, policy: SamplingPolicy):
+        self.act = policy.sample
+
+    def reset(self, slot: int) -> None:
+        pass
+
+
+def make_actor(policy: SamplingPolicy, num_envs: int) -> Actor:
+    """`policy.actor(num_envs)` where the policy has one, else one that samples every step."""
+    actor = getattr(policy, "actor", None)
+    return actor(num_envs) if actor is not None else _StatelessActor(policy)
 
 
 @dataclass
@@ -71,6 +97,7 @@ def run_episodes(
     `progress_label` names a progress bar (none without)."""
     envs = _make_vector_env(make_env, num_envs)
     generator = torch.Generator().manual_seed(seed)
+    actor = make_actor(policy, num_envs)
     records: list[EpisodeRecord | None] = [None] * episodes
     sources: set[str] = set()
     slot_episode = list(range(num_envs))  # episode id each slot is running; -1 once the slot is idle
@@ -82,7 +109,7 @@ def run_episodes(
         paths = [[p] if (p := _position(infos, obs, j)) is not None else [] for j in range(num_envs)]
         with tqdm(total=episodes, desc=progress_label, unit="ep", disable=progress_label is None) as bar:
             while next_episode < episodes or any(e >= 0 for e in slot_episode):
-                actions = policy.sample(obs, generator=generator)
+                actions = actor.act(obs, generator=generator)
                 obs, rewards, terminated, truncated, infos = envs.step(_vector_actions(actions, envs.single_action_space))
                 steps += 1
                 returns += rewards
@@ -121,6 +148,7 @@ def run_episodes(
                                    for j in range(num_envs)]
                     obs, reset_infos = envs.reset(seed=reset_seeds, options={"reset_mask": done})
                     for j in np.flatnonzero(done):
+                        actor.reset(j)
                         steps[j] = 0
                         returns[j] = 0.0
                         p = _position(reset_infos, obs, j)

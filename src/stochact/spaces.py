@@ -31,6 +31,12 @@ class ActionDim:
     low: float = -math.inf
     high: float = math.inf
 
+    def space(self) -> spaces.Space:
+        """This dimension alone as a Gymnasium space: `Discrete` for a categorical one, a 1-D `Box` otherwise."""
+        if self.kind == "categorical":
+            return spaces.Discrete(self.size, start=self.offset)
+        return spaces.Box(self.low, self.high, (1,), np.float32)
+
 
 def _action_dims(space: spaces.Space) -> list[ActionDim]:
     if isinstance(space, spaces.Discrete):
@@ -80,6 +86,13 @@ class ActionSpec:
     def num_joint_values(self) -> int:
         """Size of the joint space of an all-categorical action."""
         return math.prod(d.size for d in self.dims) if self.all_categorical else 0
+
+    def repeated(self, times: int) -> ActionSpec:
+        """`times` consecutive actions as one action (an action chunk): these dimensions, repeated in order, so
+        dimension `t * len(self) + d` is dimension d of step t. The spec itself for `times` 1."""
+        if times == 1:
+            return self
+        return ActionSpec(spaces.Tuple([dim.space() for dim in self.dims] * times))
 
     def to_model(self, actions: Any) -> np.ndarray:
         """Env-layout actions (batched) -> float32 (B, D) of category indices / values, validated."""

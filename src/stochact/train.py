@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import os
 import time
@@ -21,7 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from stochact import checkpoint, distributed
+from stochact import checkpoint, chunking, distributed
 from stochact.checkpoint import DEFAULT_CHECKPOINT_EVERY
 from stochact.data.batches import GlobalBatches
 from stochact.data.demonstrations import Demonstrations
@@ -64,7 +65,8 @@ def train(
     `checkpoint_dir/last/` every `checkpoint_every` steps and at the end, and `checkpoint_dir/best/` whenever
     validation finds a better policy (layout in `stochact.checkpoint`); `resume=True` continues from `last/`.
     A GAN has no validation loss, so without rollouts it gets no `best/`. A streamed dataset's held-out episodes
-    are read into memory for validation.
+    are read into memory for validation. A policy with `chunk_size` > 1 learns each row's next actions within its
+    episode (`stochact.chunking.chunk_rows`), so it needs `episode_index` too.
 
     Under torchrun `batch_size` is the global batch, split between the processes; only rank 0 logs and writes
     checkpoints, and every process returns the metrics averaged over processes.
@@ -78,6 +80,8 @@ def train(
         )
     if resume and checkpoint_dir is None:
         raise ValueError("resume=True needs the checkpoint_dir to resume from")
+    if policy.chunk_size > 1 and episode_index is None:
+        raise ValueError(f"chunk_size {policy.chunk_size} needs the episode boundaries: pass episode_index=info.episode_index()")
     device = device or distributed.device()
     if device is not None:
         policy.to(device)
@@ -87,9 +91,9 @@ def train(
             raise ValueError(f"validation holds out whole episodes: pass episode_index, one episode per row ({len(demos)})")
         rows, held_out = split_episodes(np.asarray(episode_index), validation.fraction, seed)
     if isinstance(demos, StreamingDemonstrations):
-        data: _InMemory | _Streamed = _Streamed(policy, demos, rows, streaming)
+        data: _InMemory | _Streamed = _Streamed(policy, demos, rows, streaming, episode_index)
     else:
-        data = _InMemory(policy, demos, rows)
+        data = _InMemory(policy, demos, rows, episode_index)
     validator = None
     if validation is not None:
         val_observations, val_actions = data.rows(held_out)
@@ -176,22 +180,24 @@ def train(
 
 
 class _InMemory:
-    """The training rows as tensors on the policy's device; fits the normalisation on them."""
+    """The training rows as tensors on the policy's device, with their targets (actions, or chunks of them); fits
+    the normalisation on them."""
 
     window = 1
 
-    def __init__(self, policy: Policy, demos: Demonstrations, rows: np.ndarray | None):
+    def __init__(self, policy: Policy, demos: Demonstrations, rows: np.ndarray | None, episode_index: np.ndarray | None):
         self.observations = policy.observation_tensors(demos.observations)
-        self.actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
+        actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
         num_observations = len(next(iter(self.observations.values())))
-        if len(self.actions) != num_observations:
-            raise ValueError(f"demonstrations have {num_observations} observations but {len(self.actions)} actions")
+        if len(actions) != num_observations:
+            raise ValueError(f"demonstrations have {num_observations} observations but {len(actions)} actions")
+        self.actions = chunking.training_targets(actions, episode_index, policy.chunk_size)  # (N, D) or (N, H, D)
         self.training = (self.observations, self.actions) if rows is None else self.rows(rows)
         self.num_samples = len(self.training[1])
         policy.fit_normalization(*self.training)
 
     def rows(self, rows: np.ndarray) -> tuple[Batch, torch.Tensor]:
-        """Observations and model-layout actions of `rows` (dataset row numbers)."""
+        """Observations and model-layout targets of `rows` (dataset row numbers)."""
         index = torch.as_tensor(rows, device=self.actions.device)
         return {key: value[index] for key, value in self.observations.items()}, self.actions[index]
 
@@ -203,28 +209,37 @@ class _InMemory:
 
 
 class _Streamed:
-    """A streamed dataset's training rows; fits the normalisation on what is in memory (images need none)."""
+    """A streamed dataset's training rows; fits the normalisation on what is in memory (images need none). The
+    targets (actions, or chunks of them) are in memory too; only the observations are read from the file."""
 
-    def __init__(self, policy: Policy, demos: StreamingDemonstrations, rows: np.ndarray | None, config: StreamingConfig):
+    def __init__(
+        self, policy: Policy, demos: StreamingDemonstrations, rows: np.ndarray | None, config: StreamingConfig,
+        episode_index: np.ndarray | None,
+    ):
         self.policy, self.demos, self.config = policy, demos, config
         self.window = config.window
         self.training_rows = torch.arange(len(demos)) if rows is None else torch.as_tensor(rows)
         self.num_samples = len(self.training_rows)
         vectors = {key: torch.as_tensor(values[self.training_rows], device=policy.device)
                    for key, values in demos.vector_observations().items()}
-        actions = policy.action_spec.to_model(demos.actions[self.training_rows])
-        policy.fit_normalization(vectors, torch.as_tensor(actions, device=policy.device))
+        actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
+        self.targets = chunking.training_targets(actions, episode_index, policy.chunk_size)  # (N, D) or (N, H, D)
+        policy.fit_normalization(vectors, self.targets[self.training_rows.to(policy.device)])
 
     def rows(self, rows: np.ndarray) -> tuple[Batch, torch.Tensor]:
-        """Observations (read from the file) and model-layout actions of `rows` (dataset row numbers)."""
-        observations, actions = self.demos[torch.as_tensor(rows)]
-        to_model = self.policy.action_spec.to_model(actions)
-        return self.policy.observation_tensors(observations), torch.as_tensor(to_model, device=self.policy.device)
+        """Observations (read from the file) and model-layout targets of `rows` (dataset row numbers)."""
+        observations, _ = self.demos[torch.as_tensor(rows)]
+        return self.policy.observation_tensors(observations), self.targets[torch.as_tensor(rows, device=self.policy.device)]
 
     def batches(self, sampler: GlobalBatches) -> Iterator[tuple[Batch, torch.Tensor]]:
-        dataset_rows = (self.training_rows[index] for index in sampler)
+        to_read, to_target = itertools.tee(self.training_rows[index] for index in sampler)
         policy = self.policy
-        return streamed_batches(self.demos, policy.obs_spec, policy.action_spec, dataset_rows, self.config, policy.device)
+        stream = streamed_batches(self.demos, policy.obs_spec, policy.action_spec, to_read, self.config, policy.device)
+        try:
+            for (observations, _), rows in zip(stream, to_target):
+                yield observations, self.targets[rows.to(policy.device)]
+        finally:
+            stream.close()
 
 
 def _fingerprint(demos: Demonstrations | StreamingDemonstrations, held_out: np.ndarray) -> dict[str, object]:
