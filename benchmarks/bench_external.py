@@ -2,6 +2,7 @@
 
     python benchmarks/bench_external.py                       # 2 tasks x 4 methods x 3 seeds x 50 episodes
     python benchmarks/bench_external.py --seeds 1 --episodes 10 --methods deterministic,autoregressive
+    python benchmarks/bench_external.py --policy-kwargs '{"chunk_size": 4}'   # action chunks of 4, all executed
 
 Needs the `robotics` extra (gymnasium-robotics pins mujoco < 3.4: use its own virtual environment). Per task it
 records `--demos` demonstrations with the task's scripted demonstrator (`stochact.experts.fetch`), trains every
@@ -39,7 +40,7 @@ def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episod
     kwargs = {k: v for k, v in overrides.items() if k in allowed}
     policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **kwargs)
     start = time.perf_counter()
-    stochact.train(policy, demos, steps=steps, seed=seed, progress=False)
+    stochact.train(policy, demos, steps=steps, seed=seed, progress=False, episode_index=info.episode_index())
     train_s = time.perf_counter() - start
     result = evaluate(
         policy, task, episodes=episodes, seed=EVAL_SEED + 1000 * seed, num_envs=1,
@@ -47,7 +48,7 @@ def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episod
     )
     fidelity = result.fidelity
     return {
-        "task": task, "method": method, "seed": seed, "successes": result.successes, "episodes": episodes,
+        "task": task, "method": method, "seed": seed, "policy_kwargs": kwargs, "successes": result.successes, "episodes": episodes,
         "success_rate": result.success_rate, "failures": result.failures, "train_s": round(train_s, 1),
         "energy_distance": None if fidelity is None else round(fidelity.mean, 4),
         "energy_distance_floor": None if fidelity is None else round(fidelity.floor, 4),
