@@ -15,7 +15,9 @@ import stochact
 from stochact.chunking import ChunkConfig, chunk_rows, training_targets
 from stochact.cli import app
 from stochact.data.collect import collect
+from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, load_training_data
 from stochact.rollout import run_episodes
+from stochact.validation import ValidationConfig
 from tests.gridworld import GridWorld
 
 METHODS = stochact.methods()
@@ -233,6 +235,20 @@ def test_learns_an_open_loop_sequence_and_the_actor_replays_it():
     np.testing.assert_array_equal(np.stack(replayed), sequence)
     np.testing.assert_array_equal(policy.sample_chunk(observations[length - 2 : length - 1])[0],
                                   sequence[[6, 7, 7, 7]])  # past the end: the last action, repeated
+
+
+def test_a_streamed_dataset_trains_chunks_exactly_as_in_memory(tmp_path):
+    data = tmp_path / "car.hdf5"
+    collect("stochact/DriveStraight-v0", 3, 0, data, progress=False)
+    histories = []
+    for streaming in (False, True):
+        demos, info = load_training_data(data, streaming=streaming)
+        policy = stochact.make_policy("autoregressive", info.observation_space, info.action_space, chunk_size=4, **SMALL)
+        history = stochact.train(policy, demos, steps=6, batch_size=8, progress=False, episode_index=info.episode_index(),
+                                 validation=ValidationConfig(fraction=0.34, every=3), streaming=StreamingConfig(num_workers=0))
+        histories.append([{k: v for k, v in r.items() if k != "samples_per_s"} for r in history])
+    assert isinstance(demos, StreamingDemonstrations) and "val_loss" in histories[1][-1]
+    assert histories[0] == histories[1]
 
 
 def test_cli_trains_and_evaluates_a_chunked_policy(tmp_path):

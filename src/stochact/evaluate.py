@@ -30,7 +30,7 @@ from stochact.analysis.fidelity import continuous_off_support_rate, energy_dista
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.collect import env_action, expert_seed, make_env
 from stochact.experts.base import Expert
-from stochact.rollout import EpisodeRecord, SamplingPolicy, run_episodes
+from stochact.rollout import EpisodeRecord, SamplingPolicy, make_actor, run_episodes
 from stochact.success import BUILTIN_CONVENTIONS, JudgeSuccess, SuccessConfig
 
 SUCCESS_NOT_REPORTED = "success_not_reported"
@@ -446,7 +446,9 @@ def measure_fidelity(
 ) -> FidelityResult | None:
     """At each state the policy visits (first `config.max_states` of `config.episodes` rollouts), compare
     `config.samples` policy draws with the demonstrator: TV and off-support against its exact
-    distribution when it has one, else energy distance to as many of its draws. None without a demonstrator."""
+    distribution when it has one, else energy distance to as many of its draws. None without a demonstrator.
+    A chunked policy is sampled afresh at every state (each draw a fresh chunk's first action): the pass compares
+    per-state action distributions, not executed chunks."""
     env = make_env(env_name, env_kwargs)
     generator = torch.Generator().manual_seed(seed + 1)
     distances: list[float] = []
@@ -520,14 +522,16 @@ def record_video(
         raise ValueError(f"video path must end in .gif or .mp4, got {path}")
     env = make_env(env_name, {**env_kwargs, "render_mode": "rgb_array"})
     generator = torch.Generator().manual_seed(seed + 2)
+    actor = make_actor(policy, 1)
     frames = []
     try:
         fps = int(env.metadata.get("render_fps") or round(1 / getattr(env.unwrapped, "dt", 0.2)))
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
+            actor.reset(0)
             frames.append(env.render())
             while True:
-                action = np.asarray(policy.sample(_batch_of_one(obs), generator=generator)).reshape(-1)
+                action = np.asarray(actor.act(_batch_of_one(obs), generator=generator)).reshape(-1)
                 obs, _, terminated, truncated, _ = env.step(env_action(action, env.action_space))
                 frames.append(env.render())
                 if terminated or truncated:
