@@ -66,7 +66,9 @@ def chunk_rows(episode_index: np.ndarray, chunk_size: int) -> np.ndarray:
     episode_index = np.asarray(episode_index)
     if episode_index.ndim != 1:
         raise ValueError(f"episode_index must be one episode per row (N,), got shape {episode_index.shape}")
-    starts = np.flatnonzero(np.diff(episode_index, prepend=np.nan if len(episode_index) == 0 else episode_index[0] - 1))
+    new_run = np.ones(len(episode_index), dtype=bool)
+    new_run[1:] = episode_index[1:] != episode_index[:-1]
+    starts = np.flatnonzero(new_run)  # first row of each run of one episode
     if len(np.unique(episode_index[starts])) != len(starts):
         raise ValueError("episode_index must keep each episode's rows together, in time order")
     ends = np.append(starts[1:], len(episode_index)) - 1  # last row of each run
