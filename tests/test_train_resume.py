@@ -114,8 +114,8 @@ def test_resuming_what_cannot_be_resumed_is_a_one_line_error(dataset, tmp_path):
 def test_too_few_episodes_to_hold_one_out(tmp_path):
     collect("tests.gridworld:GridWorld-v0", 1, out=tmp_path / "one.hdf5", expert_fn=make_grid_expert, progress=False)
     args = (tmp_path / "one.hdf5", "-m", "independent", "--out", tmp_path / "run", "--steps", 5, "--no-progress")
-    assert "holds out 1 of 1 episode(s)" in _one_line_error(_train(*args))
-    assert _train(*args, "--val-fraction", 0).exit_code == 0
+    assert "holds out 1 of 1 episode(s)" in _one_line_error(_train(*args, "--val-fraction", 0.1))
+    assert _train(*args).exit_code == 0  # by default every episode is trained on
 
 
 def test_python_dash_m_runs_the_command():
