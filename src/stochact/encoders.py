@@ -7,12 +7,29 @@ are normalised with statistics from the demonstrations and concatenated, and an 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from stochact.spaces import ObservationSpec
+
+
+@dataclass(frozen=True)
+class CnnLayout:
+    """A CNN family: the first conv's kernel and stride (later convs are 3x3, stride 2) and default channels."""
+
+    first_kernel: int
+    first_stride: int
+    channels: tuple[int, ...]
+
+
+CNN_LAYOUTS = {
+    "compact": CnnLayout(first_kernel=8, first_stride=4, channels=(16, 32, 32)),
+    "stride2": CnnLayout(first_kernel=5, first_stride=2, channels=(32, 32, 64, 64)),
+}
+"""The image CNNs `EncoderConfig.cnn` picks from."""
 
 
 @dataclass
@@ -27,8 +44,12 @@ class EncoderConfig:
     """Hidden layers of the fusion MLP, before the feature layer."""
     feature_dim: int = 128
     """Width of the feature vector every head reads."""
-    cnn_channels: tuple[int, ...] = (32, 32, 64, 64)
-    """Channels of the stride-2 conv layers per image; four layers take 150x150 down to 10x10."""
+    cnn: Literal["compact", "stride2"] = "compact"
+    """Layout of each image's CNN. "compact" (sized for 150x150 on a CPU): an 8x8 stride-4 first conv, then 3x3
+    stride-2 convs, channels (16, 32, 32) by default, 150x150 -> 10x10 at about a fifth of the multiply-adds of
+    "stride2": a 5x5 then 3x3 convs all of stride 2, channels (32, 32, 64, 64) by default."""
+    cnn_channels: tuple[int, ...] | None = None
+    """Channels of the conv layers, one per layer; None takes the `cnn` layout's own."""
     image_features: int = 128
     """Width of each image's embedding after the CNN."""
     min_obs_std: float = 0.01
@@ -44,6 +65,10 @@ class EncoderConfig:
 
     def __post_init__(self) -> None:
         self.trunk_sizes = tuple(int(s) for s in self.trunk_sizes)
+        if self.cnn not in CNN_LAYOUTS:
+            raise ValueError(f"cnn must be one of {sorted(CNN_LAYOUTS)}, got {self.cnn!r}")
+        if self.cnn_channels is None:
+            self.cnn_channels = CNN_LAYOUTS[self.cnn].channels
         self.cnn_channels = tuple(int(c) for c in self.cnn_channels)
         if self.feature_dim < 1:
             raise ValueError(f"feature_dim must be >= 1, got {self.feature_dim}")
@@ -67,36 +92,45 @@ def mlp(sizes: list[int], activate_last: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def random_shift(images: torch.Tensor, pad: int) -> torch.Tensor:
-    """DrQ augmentation: replicate-pad by `pad` pixels, crop back at a random offset per image. (B, C, H, W)."""
-    _, _, height, width = images.shape
-    padded = F.pad(images, (pad, pad, pad, pad), mode="replicate")
-    offsets = torch.randint(0, 2 * pad + 1, (len(images), 2)).tolist()
-    return torch.stack([padded[i, :, y : y + height, x : x + width] for i, (y, x) in enumerate(offsets)])
+def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """DrQ augmentation on a (B, H, W, C) batch of any dtype: each image replicate-padded by `pad` pixels and
+    cropped back at its own random offset. Clamped indices stand in for the padding, so the whole batch is one
+    gather, with no padded copy and no loop over images."""
+    batch, height, width, _ = images.shape
+    offsets = torch.randint(-pad, pad + 1, (batch, 2), generator=generator, device=images.device)
+    rows = (offsets[:, :1] + torch.arange(height, device=images.device)).clamp_(0, height - 1)  # (B, H)
+    cols = (offsets[:, 1:] + torch.arange(width, device=images.device)).clamp_(0, width - 1)  # (B, W)
+    return images[torch.arange(batch, device=images.device)[:, None, None], rows[:, :, None], cols[:, None, :]]
 
 
 class ImageEncoder(nn.Module):
-    """uint8 (B, H, W, C) -> (B, image_features). Pixels are scaled to [-0.5, 0.5] inside the model."""
+    """uint8 (B, H, W, C) -> (B, image_features). Pixels stay uint8 through the augmentation and are scaled to
+    [-0.5, 0.5] inside the model.
+
+    The convs run channels_last: (B, H, W, C) images are already laid out that way, so they need no copy, and
+    oneDNN's convolutions are faster in it on CPU.
+    """
 
     def __init__(self, shape: tuple[int, int, int], config: EncoderConfig):
         super().__init__()
         height, width, channels = shape
+        layout = CNN_LAYOUTS[config.cnn]
         layers: list[nn.Module] = []
         fan_in = channels
         for i, fan_out in enumerate(config.cnn_channels):
-            kernel = 5 if i == 0 else 3
-            layers += [nn.Conv2d(fan_in, fan_out, kernel, stride=2, padding=kernel // 2), nn.ReLU()]
+            kernel, stride = (layout.first_kernel, layout.first_stride) if i == 0 else (3, 2)
+            layers += [nn.Conv2d(fan_in, fan_out, kernel, stride=stride, padding=kernel // 2), nn.ReLU()]
             fan_in = fan_out
-        self.conv = nn.Sequential(*layers)
+        self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         with torch.no_grad():
             spatial = self.conv(torch.zeros(1, channels, height, width)).shape[-2:]
         self.project = nn.Linear(fan_in * spatial[0] * spatial[1], config.image_features)
         self.shift = config.random_shift
 
     def forward(self, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
-        x = images.permute(0, 3, 1, 2).float() / 255.0 - 0.5  # (B, C, H, W)
         if augment and self.shift > 0:
-            x = random_shift(x, self.shift)
+            images = random_shift(images, self.shift)
+        x = images.permute(0, 3, 1, 2).float().mul_(1 / 255.0).sub_(0.5)  # (B, C, H, W), channels_last strides
         return F.relu(self.project(self.conv(x).flatten(1)))
 
 

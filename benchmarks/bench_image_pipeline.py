@@ -1,0 +1,134 @@
+"""Training throughput and batch-1 latency of an image + state policy on one CPU thread, lever by lever.
+
+    python benchmarks/bench_image_pipeline.py [--rounds 5] [--steps 8]
+
+The arm tasks' layout (150x150 RGB uint8 `image`, `ee_pos`, `gripper`), MultiDiscrete([3, 3, 3, 2]) actions, the
+autoregressive head, batch 64, 4 pixels of random shift. Each variant adds one lever to the one before:
+
+- `baseline`: the "stride2" CNN fed as before: pixels made float first, then shifted by padding and cropping one
+  image at a time, contiguous convs;
+- `batch_shift`: the whole uint8 batch shifted in one gather before the float conversion (`encoders.random_shift`);
+- `channels_last`: the convs in channels_last, the layout the (B, H, W, C) images already have (the shipped
+  pipeline);
+- `compact`: the "compact" CNN (the shipped default).
+
+The machine may be shared, so the variants are interleaved round by round and the medians printed, one JSON line
+per variant and figure; a last line gives each variant's speed-up over `baseline`. Target: `compact` >= 4x the
+baseline's training samples/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+import types
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch.nn import functional as F
+
+import stochact
+from stochact.encoders import ImageEncoder, random_shift
+
+OBSERVATION = spaces.Dict(
+    {
+        "image": spaces.Box(0, 255, (150, 150, 3), np.uint8),
+        "ee_pos": spaces.Box(-1.0, 1.0, (3,), np.float32),
+        "gripper": spaces.Box(0.0, 1.0, (1,), np.float32),
+    }
+)
+ACTION = spaces.MultiDiscrete([3, 3, 3, 2])
+SHIFT = 4
+BATCH = 64
+
+
+def per_image_shift_forward(self: ImageEncoder, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
+    """The former pipeline: scale to float, then replicate-pad and crop each image in a Python loop."""
+    x = images.permute(0, 3, 1, 2).float() / 255.0 - 0.5
+    if augment and self.shift > 0:
+        _, _, height, width = x.shape
+        padded = F.pad(x, (self.shift,) * 4, mode="replicate")
+        offsets = torch.randint(0, 2 * self.shift + 1, (len(x), 2)).tolist()
+        x = torch.stack([padded[i, :, y : y + height, w : w + width] for i, (y, w) in enumerate(offsets)])
+    return F.relu(self.project(self.conv(x.contiguous()).flatten(1)))
+
+
+def batch_shift_contiguous_forward(self: ImageEncoder, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
+    """The shipped pipeline but with the convs in the contiguous (B, C, H, W) layout."""
+    if augment and self.shift > 0:
+        images = random_shift(images, self.shift)
+    x = images.permute(0, 3, 1, 2).float().mul_(1 / 255.0).sub_(0.5).contiguous()
+    return F.relu(self.project(self.conv(x).flatten(1)))
+
+
+VARIANTS = {
+    "baseline": ("stride2", per_image_shift_forward),
+    "batch_shift": ("stride2", batch_shift_contiguous_forward),
+    "channels_last": ("stride2", None),
+    "compact": ("compact", None),
+}
+
+
+def batch_of(space: spaces.Space, n: int, rng: np.random.Generator):
+    if isinstance(space, spaces.Dict):
+        return {key: batch_of(sub, n, rng) for key, sub in space.spaces.items()}
+    if isinstance(space, spaces.MultiDiscrete):
+        return rng.integers(0, space.nvec, size=(n, len(space.nvec)))
+    if space.dtype == np.uint8:
+        return rng.integers(0, 256, size=(n, *space.shape), dtype=np.uint8)
+    return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
+
+
+def build(cnn: str, forward) -> stochact.Policy:
+    policy = stochact.make_policy("autoregressive", OBSERVATION, ACTION, cnn=cnn, random_shift=SHIFT)
+    if forward is not None:
+        encoder = policy.encoder.images["image"]
+        encoder.conv.to(memory_format=torch.contiguous_format)
+        encoder.forward = types.MethodType(forward, encoder)
+    return policy
+
+
+def batch1_latency_s(policy: stochact.Policy, one, repeats: int) -> float:
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        policy.sample(one, generator=generator)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        policy.sample(one, generator=generator)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds; medians are over these")
+    parser.add_argument("--steps", type=int, default=8, help="training steps per variant and round")
+    parser.add_argument("--latency-repeats", type=int, default=30)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    demos = stochact.Demonstrations(batch_of(OBSERVATION, 512, rng), batch_of(ACTION, 512, rng))
+    one = batch_of(OBSERVATION, 1, rng)
+    policies = {name: build(*variant) for name, variant in VARIANTS.items()}
+    train_rates: dict[str, list[float]] = {name: [] for name in VARIANTS}
+    latencies: dict[str, list[float]] = {name: [] for name in VARIANTS}
+    for round_ in range(args.rounds):
+        for name, policy in policies.items():
+            history = stochact.train(policy, demos, steps=args.steps, batch_size=BATCH, seed=round_, progress=False, log_every=args.steps)
+            train_rates[name].append(history[-1]["samples_per_s"])
+            latencies[name].append(batch1_latency_s(policy, one, args.latency_repeats))
+    medians = {name: statistics.median(rates) for name, rates in train_rates.items()}
+    for name in VARIANTS:
+        common = {"variant": name, "cnn": VARIANTS[name][0], "rounds": args.rounds, "batch": BATCH, "random_shift": SHIFT}
+        print(json.dumps({"figure": "train_samples_per_s", "value": round(medians[name], 1), **common}), flush=True)
+        print(json.dumps({"figure": "latency_batch1_ms", "value": round(statistics.median(latencies[name]) * 1e3, 3), **common}), flush=True)
+    speedups = {name: round(rate / medians["baseline"], 2) for name, rate in medians.items()}
+    print(json.dumps({"figure": "train_speedup_over_baseline", **speedups, "target_compact": ">= 4"}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
