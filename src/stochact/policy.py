@@ -390,11 +390,18 @@ def _policy_from_config(config: dict[str, Any], path: Path) -> Policy:
         method,
         observation_space,
         action_space,
-        _build_config(EncoderConfig, config.get("encoder_config"), "encoder"),
+        _build_config(EncoderConfig, _with_cnn(config.get("encoder_config")), "encoder"),
         _build_config(head_type.config_class, config.get("head_config"), f"{method} head"),
         _build_config(ActionConfig, config.get("action_config", {}), "action"),
         _build_config(ChunkConfig, config.get("chunk_config", {}), "chunk"),
     )
+
+
+def _with_cnn(encoder_config: Any) -> Any:
+    """An encoder config that names no `cnn` was saved when "stride2" was the only image CNN."""
+    if isinstance(encoder_config, dict) and "cnn" not in encoder_config:
+        return {**encoder_config, "cnn": "stride2"}
+    return encoder_config
 
 
 def _check_weights_fit(shapes: dict[str, tuple[int, ...]], expected: dict[str, torch.Tensor], path: Path, method: str) -> None:
