@@ -1,9 +1,10 @@
 """Training throughput and batch-1 latency of an image + state policy on one CPU thread, lever by lever.
 
-    python benchmarks/bench_image_pipeline.py [--rounds 5] [--steps 8]
+    python benchmarks/bench_image_pipeline.py [--rounds 5] [--steps 8] [--random-shift 4]
 
 The arm tasks' layout (150x150 RGB uint8 `image`, `ee_pos`, `gripper`), MultiDiscrete([3, 3, 3, 2]) actions, the
-autoregressive head, batch 64, 4 pixels of random shift. Each variant adds one lever to the one before:
+autoregressive head, batch 64, 4 pixels of random shift by default (0: none, as in bench_core.py). Each variant
+adds one lever to the one before:
 
 - `baseline`: the "stride2" CNN fed as before: pixels made float first, then shifted by padding and cropping one
   image at a time, contiguous convs;
@@ -41,19 +42,19 @@ OBSERVATION = spaces.Dict(
     }
 )
 ACTION = spaces.MultiDiscrete([3, 3, 3, 2])
-SHIFT = 4
 BATCH = 64
 
 
 def per_image_shift_forward(self: ImageEncoder, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
-    """The former pipeline: scale to float, then replicate-pad and crop each image in a Python loop."""
+    """The former pipeline: scale to float, then replicate-pad and crop each image in a Python loop (whose stack
+    leaves the batch contiguous; unshifted images keep the channels_last strides of the permuted input)."""
     x = images.permute(0, 3, 1, 2).float() / 255.0 - 0.5
     if augment and self.shift > 0:
         _, _, height, width = x.shape
         padded = F.pad(x, (self.shift,) * 4, mode="replicate")
         offsets = torch.randint(0, 2 * self.shift + 1, (len(x), 2)).tolist()
         x = torch.stack([padded[i, :, y : y + height, w : w + width] for i, (y, w) in enumerate(offsets)])
-    return F.relu(self.project(self.conv(x.contiguous()).flatten(1)))
+    return F.relu(self.project(self.conv(x).flatten(1)))
 
 
 def batch_shift_contiguous_forward(self: ImageEncoder, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
@@ -82,8 +83,8 @@ def batch_of(space: spaces.Space, n: int, rng: np.random.Generator):
     return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
 
 
-def build(cnn: str, forward) -> stochact.Policy:
-    policy = stochact.make_policy("autoregressive", OBSERVATION, ACTION, cnn=cnn, random_shift=SHIFT)
+def build(cnn: str, forward, shift: int) -> stochact.Policy:
+    policy = stochact.make_policy("autoregressive", OBSERVATION, ACTION, cnn=cnn, random_shift=shift)
     if forward is not None:
         encoder = policy.encoder.images["image"]
         encoder.conv.to(memory_format=torch.contiguous_format)
@@ -108,12 +109,13 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds; medians are over these")
     parser.add_argument("--steps", type=int, default=8, help="training steps per variant and round")
     parser.add_argument("--latency-repeats", type=int, default=30)
+    parser.add_argument("--random-shift", type=int, default=4, help="pixels of random-shift augmentation")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     demos = stochact.Demonstrations(batch_of(OBSERVATION, 512, rng), batch_of(ACTION, 512, rng))
     one = batch_of(OBSERVATION, 1, rng)
-    policies = {name: build(*variant) for name, variant in VARIANTS.items()}
+    policies = {name: build(*variant, args.random_shift) for name, variant in VARIANTS.items()}
     train_rates: dict[str, list[float]] = {name: [] for name in VARIANTS}
     latencies: dict[str, list[float]] = {name: [] for name in VARIANTS}
     for round_ in range(args.rounds):
@@ -123,7 +125,7 @@ def main() -> None:
             latencies[name].append(batch1_latency_s(policy, one, args.latency_repeats))
     medians = {name: statistics.median(rates) for name, rates in train_rates.items()}
     for name in VARIANTS:
-        common = {"variant": name, "cnn": VARIANTS[name][0], "rounds": args.rounds, "batch": BATCH, "random_shift": SHIFT}
+        common = {"variant": name, "cnn": VARIANTS[name][0], "rounds": args.rounds, "batch": BATCH, "random_shift": args.random_shift}
         print(json.dumps({"figure": "train_samples_per_s", "value": round(medians[name], 1), **common}), flush=True)
         print(json.dumps({"figure": "latency_batch1_ms", "value": round(statistics.median(latencies[name]) * 1e3, 3), **common}), flush=True)
     speedups = {name: round(rate / medians["baseline"], 2) for name, rate in medians.items()}

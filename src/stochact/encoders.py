@@ -92,15 +92,33 @@ def mlp(sizes: list[int], activate_last: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def replicate_pad(images: torch.Tensor, pad: int) -> torch.Tensor:
+    """(B, H, W, C) -> (B, H + 2 pad, W + 2 pad, C), the edge pixels repeated; concatenating the edges is several
+    times cheaper than `F.pad(mode="replicate")` on uint8 images."""
+    for dim in (1, 2):
+        edge = [-1, -1, -1, -1]
+        edge[dim] = pad
+        first, last = images.narrow(dim, 0, 1), images.narrow(dim, images.shape[dim] - 1, 1)
+        images = torch.cat([first.expand(edge), images, last.expand(edge)], dim)
+    return images
+
+
 def random_shift(images: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
     """DrQ augmentation on a (B, H, W, C) batch of any dtype: each image replicate-padded by `pad` pixels and
-    cropped back at its own random offset. Clamped indices stand in for the padding, so the whole batch is one
-    gather, with no padded copy and no loop over images."""
-    batch, height, width, _ = images.shape
-    offsets = torch.randint(-pad, pad + 1, (batch, 2), generator=generator, device=images.device)
-    rows = (offsets[:, :1] + torch.arange(height, device=images.device)).clamp_(0, height - 1)  # (B, H)
-    cols = (offsets[:, 1:] + torch.arange(width, device=images.device)).clamp_(0, width - 1)  # (B, W)
-    return images[torch.arange(batch, device=images.device)[:, None, None], rows[:, :, None], cols[:, None, :]]
+    cropped back at its own random offset, the whole batch at once.
+
+    Every crop of the padded batch has the same strides and differs only in where it starts in the buffer, so
+    the buffer viewed as the window starting at each of its elements (`as_strided`) turns the crops into one
+    `index_select`: a copy of whole image rows, with no per-pixel indexing and no loop over images.
+    """
+    batch, height, width, channels = images.shape
+    padded = replicate_pad(images, pad)  # contiguous
+    row = padded.stride(1)
+    offsets = torch.randint(0, 2 * pad + 1, (batch, 2), generator=generator, device=images.device)
+    starts = torch.arange(batch, device=images.device) * padded.stride(0) + offsets[:, 0] * row + offsets[:, 1] * channels
+    span = (height - 1) * row + width * channels
+    windows = padded.as_strided((padded.numel() - span + 1, height, width * channels), (1, row, 1))
+    return windows.index_select(0, starts).view(batch, height, width, channels)
 
 
 class ImageEncoder(nn.Module):
