@@ -1,15 +1,16 @@
 """Training throughput and batch-1 latency of an image + state policy on one CPU thread, lever by lever.
 
-    python benchmarks/bench_image_pipeline.py [--rounds 5] [--steps 8] [--random-shift 4]
+    python benchmarks/bench_image_pipeline.py [--rounds 5] [--steps 8] [--random-shift 4] [--image-size 150]
 
-The arm tasks' layout (150x150 RGB uint8 `image`, `ee_pos`, `gripper`), MultiDiscrete([3, 3, 3, 2]) actions, the
-autoregressive head, batch 64, 4 pixels of random shift by default (0: none, as in bench_core.py). Each variant
-adds one lever to the one before:
+The arm tasks' layout (a 150x150 RGB uint8 `image` by default, `ee_pos`, `gripper`), MultiDiscrete([3, 3, 3, 2])
+actions, the autoregressive head, batch 64, 4 pixels of random shift by default (0: none, as in bench_core.py).
+Each variant adds one lever to the one before:
 
-- `baseline`: the "stride2" CNN fed as before: pixels made float first, then shifted by padding and cropping one
-  image at a time, contiguous convs;
-- `batch_shift`: the whole uint8 batch shifted in one gather before the float conversion (`encoders.random_shift`);
-- `channels_last`: the convs in channels_last, the layout the (B, H, W, C) images already have (the shipped
+- `baseline`: the "stride2" CNN fed as before: pixels made float first, then padded and cropped one image at a
+  time, which leaves the batch contiguous for the convs;
+- `batch_shift`: the whole uint8 batch shifted at once before the float conversion (`encoders.random_shift`),
+  convs still contiguous;
+- `channels_last`: convs and input in channels_last, the layout the (B, H, W, C) images already have (the shipped
   pipeline);
 - `compact`: the "compact" CNN (the shipped default).
 
@@ -34,13 +35,18 @@ from torch.nn import functional as F
 import stochact
 from stochact.encoders import ImageEncoder, random_shift
 
-OBSERVATION = spaces.Dict(
-    {
-        "image": spaces.Box(0, 255, (150, 150, 3), np.uint8),
-        "ee_pos": spaces.Box(-1.0, 1.0, (3,), np.float32),
-        "gripper": spaces.Box(0.0, 1.0, (1,), np.float32),
-    }
-)
+
+
+def arm_observation(image_size: int) -> spaces.Dict:
+    return spaces.Dict(
+        {
+            "image": spaces.Box(0, 255, (image_size, image_size, 3), np.uint8),
+            "ee_pos": spaces.Box(-1.0, 1.0, (3,), np.float32),
+            "gripper": spaces.Box(0.0, 1.0, (1,), np.float32),
+        }
+    )
+
+
 ACTION = spaces.MultiDiscrete([3, 3, 3, 2])
 BATCH = 64
 
@@ -83,8 +89,8 @@ def batch_of(space: spaces.Space, n: int, rng: np.random.Generator):
     return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
 
 
-def build(cnn: str, forward, shift: int) -> stochact.Policy:
-    policy = stochact.make_policy("autoregressive", OBSERVATION, ACTION, cnn=cnn, random_shift=shift)
+def build(cnn: str, forward, observation: spaces.Dict, shift: int) -> stochact.Policy:
+    policy = stochact.make_policy("autoregressive", observation, ACTION, cnn=cnn, random_shift=shift)
     if forward is not None:
         encoder = policy.encoder.images["image"]
         encoder.conv.to(memory_format=torch.contiguous_format)
@@ -110,12 +116,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=8, help="training steps per variant and round")
     parser.add_argument("--latency-repeats", type=int, default=30)
     parser.add_argument("--random-shift", type=int, default=4, help="pixels of random-shift augmentation")
+    parser.add_argument("--image-size", type=int, default=150, help="side of the square image (reproduce.py uses 64)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    demos = stochact.Demonstrations(batch_of(OBSERVATION, 512, rng), batch_of(ACTION, 512, rng))
-    one = batch_of(OBSERVATION, 1, rng)
-    policies = {name: build(*variant, args.random_shift) for name, variant in VARIANTS.items()}
+    observation = arm_observation(args.image_size)
+    demos = stochact.Demonstrations(batch_of(observation, 512, rng), batch_of(ACTION, 512, rng))
+    one = batch_of(observation, 1, rng)
+    policies = {name: build(*variant, observation, args.random_shift) for name, variant in VARIANTS.items()}
     train_rates: dict[str, list[float]] = {name: [] for name in VARIANTS}
     latencies: dict[str, list[float]] = {name: [] for name in VARIANTS}
     for round_ in range(args.rounds):
@@ -125,7 +133,8 @@ def main() -> None:
             latencies[name].append(batch1_latency_s(policy, one, args.latency_repeats))
     medians = {name: statistics.median(rates) for name, rates in train_rates.items()}
     for name in VARIANTS:
-        common = {"variant": name, "cnn": VARIANTS[name][0], "rounds": args.rounds, "batch": BATCH, "random_shift": args.random_shift}
+        common = {"variant": name, "cnn": VARIANTS[name][0], "rounds": args.rounds, "batch": BATCH, "random_shift": args.random_shift,
+                  "image_size": args.image_size}
         print(json.dumps({"figure": "train_samples_per_s", "value": round(medians[name], 1), **common}), flush=True)
         print(json.dumps({"figure": "latency_batch1_ms", "value": round(statistics.median(latencies[name]) * 1e3, 3), **common}), flush=True)
     speedups = {name: round(rate / medians["baseline"], 2) for name, rate in medians.items()}
