@@ -34,6 +34,7 @@ from torch.nn import functional as F
 
 import stochact
 from stochact.encoders import ImageEncoder, random_shift
+from bench_core import batch_of  # run from the repository root: python benchmarks/bench_image_pipeline.py
 
 
 
@@ -77,16 +78,6 @@ VARIANTS = {
     "channels_last": ("stride2", None),
     "compact": ("compact", None),
 }
-
-
-def batch_of(space: spaces.Space, n: int, rng: np.random.Generator):
-    if isinstance(space, spaces.Dict):
-        return {key: batch_of(sub, n, rng) for key, sub in space.spaces.items()}
-    if isinstance(space, spaces.MultiDiscrete):
-        return rng.integers(0, space.nvec, size=(n, len(space.nvec)))
-    if space.dtype == np.uint8:
-        return rng.integers(0, 256, size=(n, *space.shape), dtype=np.uint8)
-    return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
 
 
 def build(cnn: str, forward, observation: spaces.Dict, shift: int) -> stochact.Policy:
