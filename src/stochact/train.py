@@ -61,7 +61,7 @@ def train(
 
     `validation` holds out whole episodes (`episode_index`: each row's episode, `DatasetInfo.episode_index()`) and
     logs `val_loss` (and `val_success` with rollouts) in the step's record; see `stochact.validation`. None (the
-    default here; the CLI's default holds out 10%) trains on every row. With `checkpoint_dir`, the run writes
+    default, as in the CLI) trains on every row. With `checkpoint_dir`, the run writes
     `checkpoint_dir/last/` every `checkpoint_every` steps and at the end, and `checkpoint_dir/best/` whenever
     validation finds a better policy (layout in `stochact.checkpoint`); `resume=True` continues from `last/`.
     A GAN has no validation loss, so without rollouts it gets no `best/`. A streamed dataset's held-out episodes
@@ -97,7 +97,7 @@ def train(
     validator = None
     if validation is not None:
         val_observations, val_actions = data.rows(held_out)
-        validator = Validator(validation, policy, val_observations, policy.to_head(val_actions), steps)
+        validator = Validator(validation, policy, val_observations, val_actions, steps)
     distributed.broadcast_module(policy)
 
     torch.manual_seed(seed + distributed.rank())  # each process its own noise, as rows of one batch get their own
@@ -143,7 +143,7 @@ def train(
         for step, (batch, batch_actions) in zip(bar, source):
             sampler.draw(batches)
             metrics = policy.head.training_step(
-                policy, batch, policy.to_head(batch_actions), optimizers, step / steps, max_grad_norm=max_grad_norm
+                policy, batch, batch_actions, optimizers, step / steps, max_grad_norm=max_grad_norm
             )
             if step == done.step:
                 distributed.check_in_sync(policy)
@@ -180,8 +180,8 @@ def train(
 
 
 class _InMemory:
-    """The training rows as tensors on the policy's device, with their targets (actions, or chunks of them); fits
-    the normalisation on them."""
+    """The training rows as tensors on the policy's device, with their targets (actions, or chunks of them) in the
+    head's layout; fits the normalisation (and the bins) on them first."""
 
     window = 1
 
@@ -192,12 +192,14 @@ class _InMemory:
         if len(actions) != num_observations:
             raise ValueError(f"demonstrations have {num_observations} observations but {len(actions)} actions")
         self.actions = chunking.training_targets(actions, episode_index, policy.chunk_size)  # (N, D) or (N, H, D)
+        observations, targets = (self.observations, self.actions) if rows is None else self.rows(rows)
+        self.num_samples = len(targets)
+        policy.fit_normalization(observations, targets)
+        self.actions = policy.to_head(self.actions)  # once, not per batch: the bins are fitted now
         self.training = (self.observations, self.actions) if rows is None else self.rows(rows)
-        self.num_samples = len(self.training[1])
-        policy.fit_normalization(*self.training)
 
     def rows(self, rows: np.ndarray) -> tuple[Batch, torch.Tensor]:
-        """Observations and model-layout targets of `rows` (dataset row numbers)."""
+        """Observations and targets of `rows` (dataset row numbers)."""
         index = torch.as_tensor(rows, device=self.actions.device)
         return {key: value[index] for key, value in self.observations.items()}, self.actions[index]
 
@@ -210,7 +212,8 @@ class _InMemory:
 
 class _Streamed:
     """A streamed dataset's training rows; fits the normalisation on what is in memory (images need none). The
-    targets (actions, or chunks of them) are in memory too; only the observations are read from the file."""
+    targets (actions, or chunks of them, in the head's layout) are in memory too; only the observations are read
+    from the file."""
 
     def __init__(
         self, policy: Policy, demos: StreamingDemonstrations, rows: np.ndarray | None, config: StreamingConfig,
@@ -225,9 +228,10 @@ class _Streamed:
         actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
         self.targets = chunking.training_targets(actions, episode_index, policy.chunk_size)  # (N, D) or (N, H, D)
         policy.fit_normalization(vectors, self.targets[self.training_rows.to(policy.device)])
+        self.targets = policy.to_head(self.targets)  # once, not per batch: the bins are fitted now
 
     def rows(self, rows: np.ndarray) -> tuple[Batch, torch.Tensor]:
-        """Observations (read from the file) and model-layout targets of `rows` (dataset row numbers)."""
+        """Observations (read from the file) and targets of `rows` (dataset row numbers)."""
         observations, _ = self.demos[torch.as_tensor(rows)]
         return self.policy.observation_tensors(observations), self.targets[torch.as_tensor(rows, device=self.policy.device)]
 
