@@ -164,13 +164,16 @@ def runs(actions: np.ndarray) -> tuple[list[list], list[int]]:
     return values, lengths
 
 
-def steady_runs(actions: np.ndarray, expected: list[list]) -> tuple[list[list], list[int]]:
-    """`runs`, without one-frame runs of an action no key group meant: a chord's keys reach the X server one after
-    the other, and a 5 Hz frame can fall between them."""
+def steady_runs(actions: np.ndarray) -> tuple[list[list], list[int]]:
+    """`runs`, without one-frame runs: a chord's keys reach the X server one after the other, and a 5 Hz frame can
+    fall between them, recording the chord's first key alone (which may itself be an action a group meant). Every
+    group between the first and the last lasts at least two frames (`SETTLE_S`, `HOLD_S`), so a one-frame run
+    there is a transition; the first and last runs start and end with the recording, and may be one frame."""
     values, lengths = runs(actions)
-    kept = [(v, n) for v, n in zip(values, lengths) if n > 1 or v in expected]
     merged: list[tuple[list, int]] = []
-    for value, length in kept:
+    for index, (value, length) in enumerate(zip(values, lengths)):
+        if length == 1 and 0 < index < len(values) - 1:
+            continue
         if merged and merged[-1][0] == value:
             merged[-1] = (value, merged[-1][1] + length)
         else:
@@ -237,9 +240,9 @@ def test_teleop_window_shows_the_task_and_records_the_keys(display, task, tmp_pa
         process.kill()
     assert f"1 episode(s) saved to {out}" in output
     demos, info = load_demonstrations(out)
-    values, lengths = steady_runs(demos.actions, expected)
+    values, lengths = steady_runs(demos.actions)
     assert values == expected, (values, lengths)
-    assert all(1 <= lengths[run] <= 6 for run in held), lengths
+    assert all(2 <= lengths[run] <= 6 for run in held), lengths
     assert info.episodes[0].source == "human"
 
 
