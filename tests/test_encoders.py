@@ -11,7 +11,7 @@ from gymnasium import spaces
 from torch.nn import functional as F
 
 import stochact
-from stochact.encoders import CNN_LAYOUTS, EncoderConfig, ImageEncoder, random_shift
+from stochact.encoders import CNN_LAYOUTS, EncoderConfig, ImageEncoder, SpatialSoftmax, random_shift
 
 GOAL = spaces.Box(-np.inf, np.inf, (3,), np.float64)
 GOAL_ENV = spaces.Dict({"achieved_goal": GOAL, "desired_goal": GOAL, "observation": spaces.Box(-np.inf, np.inf, (5,), np.float64)})
@@ -88,6 +88,33 @@ def test_cnn_channels_set_the_number_and_width_of_layers_and_a_bad_cnn_is_named(
         EncoderConfig(cnn="resnet")
 
 
+def test_spatial_softmax_reads_each_keypoint_off_where_its_map_peaks():
+    pool = SpatialSoftmax(height=5, width=7)
+    maps = torch.zeros(2, 3, 5, 7)
+    peaks = [[(0, 0), (4, 6), (2, 3)], [(1, 5), (3, 1), (0, 6)]]  # (row, col) per image and keypoint
+    for b, image_peaks in enumerate(peaks):
+        for k, (row, col) in enumerate(image_peaks):
+            maps[b, k, row, col] = 50.0
+    expected = torch.tensor([[[-1 + col / 3, -1 + row / 2] for row, col in image_peaks] for image_peaks in peaks])
+    torch.testing.assert_close(pool(maps), expected.flatten(1), atol=1e-4, rtol=0)
+    assert torch.allclose(pool(torch.zeros(1, 1, 5, 7)), torch.zeros(1, 2), atol=1e-6), "a flat map: the centre"
+
+
+def test_spatial_softmax_pooling_keeps_the_first_convs_resolution_and_feeds_two_numbers_per_keypoint():
+    encoder = ImageEncoder((64, 64, 3), EncoderConfig(image_pooling="spatial_softmax", keypoints=12, image_features=24))
+    convs = [m for m in encoder.conv if isinstance(m, torch.nn.Conv2d)]
+    assert [c.stride for c in convs] == [(4, 4), (1, 1), (1, 1), (1, 1)] and convs[-1].out_channels == 12
+    assert encoder.project.in_features == 24
+    features = encoder(images(3, size=64))
+    assert features.shape == (3, 24)
+    features.sum().backward()
+    assert encoder.pool.log_temperature.grad is not None and convs[0].weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="image_pooling must be 'flatten' or 'spatial_softmax', got 'mean'"):
+        EncoderConfig(image_pooling="mean")
+    with pytest.raises(ValueError, match="keypoints must be >= 1"):
+        EncoderConfig(keypoints=0)
+
+
 def test_the_compact_cnn_is_the_default_and_much_smaller():
     compact, stride2 = (ImageEncoder((150, 150, 3), EncoderConfig(cnn=cnn)) for cnn in ("compact", "stride2"))
     assert EncoderConfig().cnn == "compact"
@@ -140,12 +167,12 @@ def image_demos(n=32, seed=0):
     return stochact.Demonstrations(obs, rng.integers(0, ARM_ACTIONS.nvec, (n, 4)))
 
 
-@pytest.mark.parametrize("cnn", ["compact", "stride2"])
-def test_an_image_policy_round_trips_through_a_checkpoint(cnn, tmp_path):
-    policy = stochact.make_policy("autoregressive", ARM_IMAGE, ARM_ACTIONS, cnn=cnn, random_shift=4, **SMALL)
+@pytest.mark.parametrize("cnn, pooling", [("compact", "flatten"), ("stride2", "flatten"), ("compact", "spatial_softmax")])
+def test_an_image_policy_round_trips_through_a_checkpoint(cnn, pooling, tmp_path):
+    policy = stochact.make_policy("autoregressive", ARM_IMAGE, ARM_ACTIONS, cnn=cnn, image_pooling=pooling, random_shift=4, **SMALL)
     stochact.train(policy, image_demos(), steps=3, batch_size=8, progress=False)
     loaded = stochact.load_policy(policy.save(tmp_path / "ckpt"))
-    assert loaded.encoder_config.cnn == cnn
+    assert (loaded.encoder_config.cnn, loaded.encoder_config.image_pooling) == (cnn, pooling)
     obs = image_demos(4, seed=1).observations
     actions = np.zeros((4, 4), dtype=np.int64)
     np.testing.assert_allclose(policy.log_prob(obs, actions), loaded.log_prob(obs, actions), rtol=1e-6)

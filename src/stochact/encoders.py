@@ -52,6 +52,14 @@ class EncoderConfig:
     """Channels of the conv layers, one per layer; None takes the `cnn` layout's own."""
     image_features: int = 128
     """Width of each image's embedding after the CNN."""
+    image_pooling: Literal["flatten", "spatial_softmax"] = "flatten"
+    """How a CNN's feature map becomes the embedding. "flatten": the whole map through a linear layer.
+    "spatial_softmax" (as in Levine et al.'s visuomotor policies and robomimic's image encoders): the convs after the
+    first keep its resolution (stride 1), and each of `keypoints` learned channels is read off as the expected image
+    position of its softmax over the map, so where a thing is arrives as two numbers instead of something the
+    policy must learn to read out of a flattened map from a few demonstrations."""
+    keypoints: int = 32
+    """Keypoints (feature-map channels, two coordinates each) of "spatial_softmax" pooling."""
     min_obs_std: float = 0.01
     """Floor on the std that standardises each vector entry, in the observation's units (0.01 = 1 cm for the arm's
     metres). An entry that barely varies in the demonstrations (a block that jitters by 1.5 mm) would otherwise be
@@ -80,6 +88,10 @@ class EncoderConfig:
             raise ValueError(f"min_obs_std must be >= 0, got {self.min_obs_std}")
         if self.random_shift < 0:
             raise ValueError(f"random_shift must be >= 0 pixels, got {self.random_shift}")
+        if self.image_pooling not in ("flatten", "spatial_softmax"):
+            raise ValueError(f"image_pooling must be 'flatten' or 'spatial_softmax', got {self.image_pooling!r}")
+        if self.keypoints < 1:
+            raise ValueError(f"keypoints must be >= 1, got {self.keypoints}")
 
 
 def mlp(sizes: list[int], activate_last: bool = False) -> nn.Sequential:
@@ -133,23 +145,47 @@ class ImageEncoder(nn.Module):
         super().__init__()
         height, width, channels = shape
         layout = CNN_LAYOUTS[config.cnn]
+        later_stride = 1 if config.image_pooling == "spatial_softmax" else 2
         layers: list[nn.Module] = []
         fan_in = channels
         for i, fan_out in enumerate(config.cnn_channels):
-            kernel, stride = (layout.first_kernel, layout.first_stride) if i == 0 else (3, 2)
+            kernel, stride = (layout.first_kernel, layout.first_stride) if i == 0 else (3, later_stride)
             layers += [nn.Conv2d(fan_in, fan_out, kernel, stride=stride, padding=kernel // 2), nn.ReLU()]
             fan_in = fan_out
+        if config.image_pooling == "spatial_softmax":
+            layers.append(nn.Conv2d(fan_in, config.keypoints, 1))
         self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         with torch.no_grad():
-            spatial = self.conv(torch.zeros(1, channels, height, width)).shape[-2:]
-        self.project = nn.Linear(fan_in * spatial[0] * spatial[1], config.image_features)
+            out_channels, *spatial = self.conv(torch.zeros(1, channels, height, width)).shape[1:]
+        if config.image_pooling == "spatial_softmax":
+            self.pool: nn.Module = SpatialSoftmax(*spatial)
+            pooled = 2 * out_channels
+        else:
+            self.pool = nn.Flatten()
+            pooled = out_channels * spatial[0] * spatial[1]
+        self.project = nn.Linear(pooled, config.image_features)
         self.shift = config.random_shift
 
     def forward(self, images: torch.Tensor, augment: bool = False) -> torch.Tensor:
         if augment and self.shift > 0:
             images = random_shift(images, self.shift)
         x = images.permute(0, 3, 1, 2).float().mul_(1 / 255.0).sub_(0.5)  # (B, C, H, W), channels_last strides
-        return F.relu(self.project(self.conv(x).flatten(1)))
+        return F.relu(self.project(self.pool(self.conv(x))))
+
+
+class SpatialSoftmax(nn.Module):
+    """(B, K, H, W) feature maps -> (B, 2K): each channel's expected (x, y) in [-1, 1] under its softmax over the
+    map, with one learned temperature (how sharply each keypoint picks its place)."""
+
+    def __init__(self, height: int, width: int):
+        super().__init__()
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, height), torch.linspace(-1, 1, width), indexing="ij")
+        self.register_buffer("grid", torch.stack([xs.flatten(), ys.flatten()], dim=1), persistent=False)  # (HW, 2)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, maps: torch.Tensor) -> torch.Tensor:
+        attention = torch.softmax(maps.flatten(2) / self.log_temperature.exp(), dim=-1)  # (B, K, HW)
+        return (attention @ self.grid).flatten(1)
 
 
 GOAL_KEYS = ("desired_goal", "achieved_goal")
