@@ -301,14 +301,16 @@ def pooled(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------------------------- the table
 OUR_RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results" / "results.json"
+OUR_FETCH_RESULTS = OUR_RESULTS.parent / "fetch_external.jsonl"
 TABLE_HEADER = """# stochact's heads beside robomimic 0.3.0's BC policies
 
 Written by `python benchmarks/peer_robomimic.py --out OUT --markdown docs/results/peers.md` from the grid's
 `OUT/cells.jsonl`; how the grid ran, and what the figures say, is in docs/peers.md. Every policy is trained on the
-same demonstrations (the reproduction's: 15 per arm task, 10 per car task, per seed) for the same number of
-gradient steps at batch 64, and evaluated on the same 50 episode seeds per training seed with the same success
-judgement. Success is pooled over the seeds run, with its 95% Wilson interval. stochact's rows are the committed
-reproduction (docs/results/results.json; training time there is from a run with 2 workers on 2 shared cores);
+same demonstrations (the reproduction's: 15 per arm task, 10 per car task, per seed; on the Fetch tasks
+bench_external.py's 50, the same for every seed) for the same number of gradient steps at batch 64, and evaluated
+on the same 50 episode seeds per training seed with the same success judgement. Success is pooled over the seeds
+run, with its 95% Wilson interval. stochact's rows are the committed reproduction (docs/results/results.json) and
+Fetch benchmark (docs/results/fetch_external.jsonl; training times there are from runs with 2 workers on 2 shared cores);
 robomimic's were trained with 1 worker on the same 2 shared cores, so their times are inflated by the load too.
 Batch-1 latency is the median time of one action on demonstration observations, one thread, measured here for
 both (stochact's on its untrained heads of the same architecture). On the arm tasks (MultiDiscrete actions)
@@ -330,17 +332,25 @@ def our_heads(task: str, results: dict[str, Any]) -> dict[str, list[dict[str, An
     return methods
 
 
-def our_latency_ms(task: str, method: str, out: Path) -> float:
-    """Batch-1 latency of one of our heads with the reproduction's architecture (weights do not change it)."""
+def our_fetch_heads(task: str) -> dict[str, list[dict[str, Any]]]:
+    """bench_external.py's committed cells of the Fetch task named `task` (e.g. "FetchPush-v4"), per method."""
+    methods: dict[str, list[dict[str, Any]]] = {}
+    for record in map(json.loads, OUR_FETCH_RESULTS.read_text().splitlines()):
+        if record.get("task", "").split(":")[-1] == task and "seed" in record and "successes" in record:
+            methods.setdefault(record["method"], []).append({**record, "completion_time_mean_s": None})
+    return methods
+
+
+def our_latency_ms(dataset: Path, method: str, policy_kwargs: dict[str, Any]) -> float:
+    """Batch-1 latency of one of our heads with the architecture it was run with (weights do not change it)."""
     import torch
 
     import stochact
     from stochact.data.hdf5 import load_demonstrations
-    from stochact.reproduce import TASKS
 
     torch.set_num_threads(1)
-    demos, info = load_demonstrations(out / "data" / f"{task}-seed0.hdf5")
-    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=0, **TASKS[task].policy_kwargs)
+    demos, info = load_demonstrations(dataset)
+    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=0, **policy_kwargs)
     policy.eval()
     generator = torch.Generator().manual_seed(0)
     batch_of_one = (lambda o: {k: v[None] for k, v in o.items()}) if isinstance(demos.observations, dict) else (lambda o: o[None])
@@ -359,20 +369,26 @@ def _row(name: str, stats: dict[str, Any], time_metric: bool) -> str:
 
 
 def write_table(log: Path, path: Path) -> None:
-    """docs/results/peers.md's table: our heads (results.json) beside the robomimic cells in `log`."""
+    """docs/results/peers.md's table: our heads (results.json, fetch_external.jsonl) beside the robomimic cells in
+    `log`; the Fetch datasets are read from `log`'s folder (OUT/data/), where `--tasks fetch` collected them."""
+    import bench_external
     from stochact.reproduce import TASKS
 
     results = json.loads(OUR_RESULTS.read_text())
     records = [json.loads(line) for line in log.read_text().splitlines()]
+    data = log.parent / "data"
+    sections = [(task, TASKS[task].metric == "time", our_heads(task, results), data / f"{task}-seed0.hdf5",
+                 TASKS[task].policy_kwargs) for task in [*FIRST_TASKS, *(t for t in TASKS if t not in FIRST_TASKS)]]
+    for task in (t.split(":")[-1] for t in bench_external.TASKS):
+        sections.append((task, False, our_fetch_heads(task), data / f"{task}.hdf5", {}))
     lines = []
-    for task in [*FIRST_TASKS, *(t for t in TASKS if t not in FIRST_TASKS)]:
-        time_metric = TASKS[task].metric == "time"
+    for task, time_metric, ours, dataset, policy_kwargs in sections:
         extra = " mean time to finish (s) |" if time_metric else ""
         lines += ["", f"### {task}", "",
                   f"| policy | seeds | success [95% CI] | per seed |{extra} train s / run | batch-1 ms |",
                   "|---|---|---|---|" + ("---|" if time_metric else "") + "---|---|"]
-        for method, mine in our_heads(task, results).items():
-            stats = {**pooled(mine), "latency_ms": our_latency_ms(task, method, log.parent)}
+        for method, mine in ours.items():
+            stats = {**pooled(mine), "latency_ms": our_latency_ms(dataset, method, policy_kwargs)}
             lines.append(_row(f"stochact {method}", stats, time_metric))
         for variant in CONFIGS:
             cells = sorted((r for r in records if r["task"] == task and r["variant"] == variant), key=lambda r: r["seed"])
