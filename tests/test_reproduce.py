@@ -44,11 +44,20 @@ def test_quick_mode_shrinks_the_budget():
     assert config.tasks == ("DriveStraight", "LineFollow", "Reach", "PushPen", "PickPlace")
 
 
+def test_the_arm_runs_from_pixels_of_the_chosen_size_and_the_car_is_untouched():
+    cells = plan(ReproduceConfig(tasks=("Reach", "DriveStraight"), methods=("independent",), seeds=1, arm_obs="image", arm_image_size=96))
+    by_task = {c.task: c.env_kwargs for c in cells}
+    assert by_task["Reach"] == {"obs_mode": "image", "image_size": 96}
+    assert "obs_mode" not in by_task["DriveStraight"]
+    assert plan(ReproduceConfig(tasks=("Reach",), methods=("independent",), seeds=1))[0].env_kwargs == {"obs_mode": "state"}
+
+
 def test_bad_input_is_one_line_and_non_zero(tmp_path):
     runner = CliRunner()
     for args, message in [
         (["--tasks", "Juggle"], "unknown task(s) ['Juggle']"),
         (["--methods", "pixelcnn"], "unknown method(s) ['pixelcnn']"),
+        (["--arm-obs", "image", "--arm-image-size", "8"], "arm_image_size must be in [16, 640] pixels, got 8"),
     ]:
         result = runner.invoke(app, ["reproduce", *args, "--out", str(tmp_path / "r")])
         assert result.exit_code == 1

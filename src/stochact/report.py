@@ -74,6 +74,11 @@ def _num(value: float | None, digits: int = 2) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
+def _image_size(config: dict[str, Any]) -> str:
+    """" (64x64 px)" for a run from pixels; configs written before the image size was a setting had 64."""
+    return f" ({config.get('arm_image_size', 64)}x{config.get('arm_image_size', 64)} px)" if config["arm_obs"] == "image" else ""
+
+
 def _diagnostics_rows(task: str, methods: dict[str, dict[str, Any]]) -> list[str]:
     rows = []
     for method, f in methods.items():
@@ -93,7 +98,7 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, Any],
         "# stochact reproduction report",
         "",
         f"Configuration: {config['seeds']} seed(s) x {config['episodes']} evaluation episodes per (task, method), "
-        f"training steps {steps}, arm observations `{config['arm_obs']}`{' (quick mode)' if config['quick'] else ''}. "
+        f"training steps {steps}, arm observations `{config['arm_obs']}`{_image_size(config)}{' (quick mode)' if config['quick'] else ''}. "
         f"This invocation took {results['seconds'] / 60:.1f} min (finished cells are reused); the cells' training and "
         f"evaluation add up to {sum(e['result']['seconds'] for e in results['cells']) / 60:.0f} process-minutes. Ours: success pooled over seeds with a 95% Wilson interval "
         "[low, high]; the paper ran 10 trials per method.",

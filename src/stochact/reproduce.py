@@ -8,9 +8,9 @@ same configuration resumes instead of recomputing; a cell interrupted mid-traini
 training checkpoint (`cells/.../training/`, see `stochact.checkpoint`), one killed during evaluation keeps its
 trained policy.
 
-The arm tasks run in `obs_mode="state"` by default (object poses instead of the 150x150 camera image): the image
-CNNs need about 20x the training compute, which does not fit the 30-minute budget on two CPU cores.
-`--arm-obs image` runs them from pixels.
+The arm tasks run in `obs_mode="state"` by default (object poses instead of the camera image). `--arm-obs image`
+runs them from pixels, 64x64 by default (`--arm-image-size 150` is the paper's camera): about 30 minutes for the
+arm grid on two CPU cores (docs/results/image/).
 """
 
 from __future__ import annotations
@@ -85,7 +85,6 @@ TASKS: dict[str, TaskSetup] = {
         action_names=ARM_ACTIONS,
     ),
 }
-ARM_IMAGE_KWARGS = {"obs_mode": "image", "image_size": 64}
 
 
 @dataclass
@@ -105,6 +104,9 @@ class ReproduceConfig:
     workers: int = 0
     """Cells run in parallel processes; 0 = one per CPU core, 1 = in this process."""
     arm_obs: Literal["state", "image"] = "state"
+    arm_image_size: int = 64
+    """Camera image side (px) with `arm_obs="image"`. The paper's is 150; 64 runs the pixel grid in about half an
+    hour on two CPU cores and keeps the ordering of the methods (docs/results/image/README.md)."""
     fidelity: bool = True
     """Measure the joint distance to the demonstrator on visited states (skipped in quick mode)."""
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
@@ -129,6 +131,8 @@ class ReproduceConfig:
             raise ValueError(f"checkpoint_every must be >= 1 steps, got {self.checkpoint_every}")
         if self.arm_obs not in ("state", "image"):
             raise ValueError(f"arm_obs must be 'state' or 'image', got {self.arm_obs!r}")
+        if not 16 <= self.arm_image_size <= 640:
+            raise ValueError(f"arm_image_size must be in [16, 640] pixels, got {self.arm_image_size}")
         if self.quick:
             self.seeds, self.episodes, self.steps, self.fidelity = 1, min(self.episodes, 20), min(self.steps or 1000, 1000), False
         self.out = Path(self.out)
@@ -170,7 +174,7 @@ class Cell:
 
 def task_env_kwargs(config: ReproduceConfig, setup: TaskSetup) -> dict[str, Any]:
     if config.arm_obs == "image" and "obs_mode" in setup.env_kwargs:
-        return {**setup.env_kwargs, **ARM_IMAGE_KWARGS}
+        return {**setup.env_kwargs, "obs_mode": "image", "image_size": config.arm_image_size}
     return dict(setup.env_kwargs)
 
 
@@ -360,7 +364,8 @@ def register(app) -> None:
         quick: bool = typer.Option(False, "--quick", help="1 seed, 20 episodes, 1000 steps, no fidelity pass (~5 min)."),
         out: Path = typer.Option(Path("runs/reproduce"), help="Report folder (resumes finished cells)."),
         workers: int = typer.Option(0, min=0, help="Parallel processes; 0 = one per CPU core."),
-        arm_obs: str = typer.Option("state", help="Arm observations: state (object poses) or image (64x64 camera)."),
+        arm_obs: str = typer.Option("state", help="Arm observations: state (object poses) or image (camera)."),
+        arm_image_size: int = typer.Option(64, help="Camera image side in pixels with --arm-obs image (the paper's: 150)."),
     ) -> None:
         """Reproduce the paper's tables: collect, train every method with every seed, evaluate, report."""
         from stochact.cli import _one_line_errors
@@ -369,6 +374,6 @@ def register(app) -> None:
             config = ReproduceConfig(
                 tuple(t.strip() for t in tasks.split(",") if t.strip()),
                 tuple(m.strip() for m in methods.split(",") if m.strip()),
-                seeds, episodes, steps, quick, out, workers, arm_obs,  # type: ignore[arg-type]
+                seeds, episodes, steps, quick, out, workers, arm_obs, arm_image_size,  # type: ignore[arg-type]
             )
             run(config, log=typer.echo)
