@@ -91,6 +91,20 @@ def test_diffusion_schedule_and_trailing_ddim_levels():
     assert head.sampling_levels().tolist() == [99, 89, 79, 69, 59, 49, 39, 29, 19, 9]
 
 
+def test_stochastic_ddim_draws_fresh_noise_from_the_generator_only():
+    deterministic, stochastic = (stochact.make_policy("diffusion", VECTOR, MIXED, eta=eta, seed=0, **SMALL) for eta in (0.0, 1.0))
+    obs = np.zeros((64, 3), np.float32)
+    draws = [p.sample(obs, generator=torch.Generator().manual_seed(5)) for p in (deterministic, stochastic, stochastic)]
+    np.testing.assert_array_equal(draws[1], draws[2])
+    assert not np.array_equal(draws[0][:, 1:3], draws[1][:, 1:3]), "eta = 1 adds noise on the way"
+
+
+def test_the_noise_level_emphasis_follows_the_action_space_unless_set():
+    assert stochact.make_policy("flow", VECTOR, MIXED, **SMALL).head.low_noise_emphasis == 1.0
+    assert stochact.make_policy("flow", VECTOR, spaces.Box(-1.0, 1.0, (2,), np.float32), **SMALL).head.low_noise_emphasis == 3.0
+    assert stochact.make_policy("diffusion", VECTOR, MIXED, low_noise_emphasis=2.0, **SMALL).head.low_noise_emphasis == 2.0
+
+
 def test_diffusion_clips_to_the_demonstrated_range():
     policy = stochact.make_policy("diffusion", VECTOR, spaces.Box(-10.0, 10.0, (2,), np.float32), **SMALL)
     rng = np.random.default_rng(0)
@@ -115,6 +129,7 @@ def test_no_tractable_likelihood(method):
         (FlowConfig, {"low_noise_emphasis": 0.5}, "low_noise_emphasis"),
         (FlowConfig, {"lr_scale": 0.0}, "lr_scale"),
         (DiffusionConfig, {"sampling_steps": 50, "train_timesteps": 20}, "train_timesteps"),
+        (DiffusionConfig, {"eta": 1.5}, "eta must be in"),
     ],
 )
 def test_configs_reject_bad_values(config, options, message):

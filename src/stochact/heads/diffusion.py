@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import torch
 
 from stochact.heads.denoising import DenoisingConfig, DenoisingHead, Predict
+from stochact.heads.distributions import normal
 from stochact.spaces import ActionSpec
 
 UNFITTED_RANGE = 3.0
@@ -30,11 +31,16 @@ UNFITTED_RANGE = 3.0
 class DiffusionConfig(DenoisingConfig):
     train_timesteps: int = 100
     """Discrete noise levels of DDPM training (Diffusion Policy uses 100); DDIM samples a subset of them."""
+    eta: float = 0.0
+    """DDIM's stochasticity (Song et al.'s eta): 0 is the deterministic DDIM step, 1 re-draws as much fresh noise at
+    each step as DDPM's ancestral sampler."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.sampling_steps <= self.train_timesteps:
             raise ValueError(f"sampling_steps ({self.sampling_steps}) must not exceed train_timesteps ({self.train_timesteps})")
+        if not 0 <= self.eta <= 1:
+            raise ValueError(f"eta must be in [0, 1] (0: deterministic DDIM, 1: DDPM-like), got {self.eta}")
 
 
 def cosine_alphas_cumprod(timesteps: int, offset: float = 0.008, max_beta: float = 0.999) -> torch.Tensor:
@@ -84,10 +90,14 @@ class DiffusionHead(DenoisingHead):
         noisy = signal.sqrt() * clean + (1 - signal).sqrt() * noise
         return noisy, levels / self.config.train_timesteps, noise
 
-    def integrate(self, predict: Predict, x: torch.Tensor) -> torch.Tensor:
+    def integrate(self, predict: Predict, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         for i, (signal, next_signal) in enumerate(self.ddim_steps):
             noise = predict(i, x)
             clean = torch.sub(x, noise, alpha=math.sqrt(1 - signal)).div_(math.sqrt(signal)).clamp_(self.low, self.high)
             noise = torch.sub(x, clean, alpha=math.sqrt(signal)).div_(math.sqrt(1 - signal))  # the noise x implies
-            x = torch.add(clean.mul_(math.sqrt(next_signal)), noise, alpha=math.sqrt(1 - next_signal))
+            # DDIM's Eq. 16: of the next level's noise, the share sigma^2 is fresh.
+            fresh = self.config.eta**2 * (1 - next_signal) / (1 - signal) * (1 - signal / next_signal)
+            x = torch.add(clean.mul_(math.sqrt(next_signal)), noise, alpha=math.sqrt(1 - next_signal - fresh))
+            if fresh > 0:
+                x.add_(normal(tuple(x.shape), generator, x.device), alpha=math.sqrt(fresh))
         return x

@@ -31,7 +31,7 @@ class FlowHead(DenoisingHead):
         noisy = torch.lerp(noise, clean, t.unsqueeze(1))
         return noisy, t, clean - noise
 
-    def integrate(self, predict: Predict, x: torch.Tensor) -> torch.Tensor:
+    def integrate(self, predict: Predict, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         for i in range(self.config.sampling_steps):
             x = x.add(predict(i, x), alpha=1 / self.config.sampling_steps)
         return x
