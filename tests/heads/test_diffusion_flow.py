@@ -36,10 +36,10 @@ def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     problem, policy = trained(method, "continuous")
     result = problem.measure(policy)
     print(method, result)
-    # Measured at 2000 steps: energy distance 0.010 (diffusion), 0.005 (flow), a second draw of the truth 0.002;
-    # off-support 1.4% and 2.3%.
+    # Measured at 2000 steps: energy distance 0.015 (diffusion), 0.005 (flow), a second draw of the truth 0.002;
+    # off-support 5.3% and 5.6% (1.4% and 2.3% with low_noise_emphasis=3, which costs the arm tasks their modes).
     assert result["energy_distance"] <= 0.02
-    assert result["off_support"] <= 0.05
+    assert result["off_support"] <= 0.08
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -97,12 +97,6 @@ def test_stochastic_ddim_draws_fresh_noise_from_the_generator_only():
     draws = [p.sample(obs, generator=torch.Generator().manual_seed(5)) for p in (deterministic, stochastic, stochastic)]
     np.testing.assert_array_equal(draws[1], draws[2])
     assert not np.array_equal(draws[0][:, 1:3], draws[1][:, 1:3]), "eta = 1 adds noise on the way"
-
-
-def test_the_noise_level_emphasis_follows_the_action_space_unless_set():
-    assert stochact.make_policy("flow", VECTOR, MIXED, **SMALL).head.low_noise_emphasis == 1.0
-    assert stochact.make_policy("flow", VECTOR, spaces.Box(-1.0, 1.0, (2,), np.float32), **SMALL).head.low_noise_emphasis == 3.0
-    assert stochact.make_policy("diffusion", VECTOR, MIXED, low_noise_emphasis=2.0, **SMALL).head.low_noise_emphasis == 2.0
 
 
 def test_diffusion_clips_to_the_demonstrated_range():

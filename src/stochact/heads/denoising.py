@@ -37,14 +37,14 @@ class DenoisingConfig(HeadConfig):
     """Network evaluations per sample: fewer is faster, more follows the learned dynamics more closely."""
     time_embedding_size: int = 32
     """Width of the sinusoidal embedding of the noise level (half sines, half cosines)."""
-    low_noise_emphasis: float | None = None
+    low_noise_emphasis: float = 1.0
     """Training draws noise levels s in [0, 1] (0: the clean action) from Beta(1, p), density p (1 - s)^(p - 1): 1 is
-    uniform (DDPM's and rectified flow's rule); larger spends more updates near the data, where a continuous sample's
-    precision is decided. None picks by the action space: 1 where any dimension is categorical, 3 where all are
-    continuous. A categorical sample picks its mode at the noisy levels: on the arm tasks (seed 0, 50 episodes)
-    p = 3 left diffusion at 0% on Reach, 12% on PushPen and 38% on PickPlace and flow at 58% on Reach, where p = 1
-    gives 60%, 88%, 92% and 98%. On random continuous joints p = 3 keeps the off-support rate at 1.4% (diffusion)
-    and 2.3% (flow), where p = 1 leaves 5.3% and 5.6%."""
+    uniform (DDPM's and rectified flow's rule); larger spends more updates near the data. Uniform, because the noisy
+    levels are where a sample picks its mode: with p = 3, on seed 0 (50 episodes; Fetch 30), diffusion reached 0% on
+    Reach, 12% on PushPen, 38% on PickPlace and 6% on FetchPickAndPlace, and flow 58% on Reach and 26% on
+    FetchPickAndPlace, where p = 1 gives 60%, 88%, 92%, 47%, 98% and 67%. The price is on smooth continuous joints:
+    on the random continuous joint of the tests, off-support rose from 1.4% to 5.3% (diffusion) and 2.3% to 5.6%
+    (flow)."""
     lr_scale: float = 3.0
     """The optimiser starts at the training learning rate times this and decays it to 0 on a cosine over training
     (Diffusion Policy's schedule): the regression targets are noisy, so a large early step and a small late one beat
@@ -54,7 +54,7 @@ class DenoisingConfig(HeadConfig):
         super().__post_init__()
         if self.sampling_steps < 1:
             raise ValueError(f"sampling_steps must be >= 1, got {self.sampling_steps}")
-        if self.low_noise_emphasis is not None and self.low_noise_emphasis < 1:
+        if self.low_noise_emphasis < 1:
             raise ValueError(f"low_noise_emphasis must be >= 1 (1: uniform noise levels), got {self.low_noise_emphasis}")
         if self.lr_scale <= 0:
             raise ValueError(f"lr_scale must be > 0, got {self.lr_scale}")
@@ -115,9 +115,6 @@ class DenoisingHead(Head):
             torch.tensor(self.widths), output_size=self.width
         )
         self.register_buffer("categorical_columns", categorical, persistent=False)  # (E,)
-        self.low_noise_emphasis = config.low_noise_emphasis
-        if self.low_noise_emphasis is None:
-            self.low_noise_emphasis = 1.0 if any(d.kind == "categorical" for d in spec.dims) else 3.0
         self.register_buffer("sampling_times", self.make_sampling_times(), persistent=False)  # (S,)
         self.denoiser = Denoiser(feature_dim, self.width, config)
 
@@ -136,7 +133,7 @@ class DenoisingHead(Head):
     def training_noise_levels(self, batch: int, device: torch.device) -> torch.Tensor:
         """Noise levels s in [0, 1) for a training batch, (B,), from Beta(1, `low_noise_emphasis`) by inversion."""
         u = torch.rand(batch, device=device)
-        return 1 - u.pow(1 / self.low_noise_emphasis)
+        return 1 - u.pow(1 / self.config.low_noise_emphasis)
 
     def configure_optimizers(self, policy, lr):
         return {"policy": torch.optim.Adam(policy.parameters(), lr=lr * self.config.lr_scale)}
