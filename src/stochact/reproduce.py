@@ -263,7 +263,7 @@ def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAU
         policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, **cell.policy_kwargs)
         stochact.train(
             policy, demos, steps=cell.steps, seed=cell.seed, log_path=directory / "metrics.jsonl", progress=False,
-            checkpoint_dir=training, checkpoint_every=checkpoint_every, resume=done is not None,
+            checkpoint_dir=training, checkpoint_every=checkpoint_every, resume=done is not None, episode_index=info.episode_index(),
         )
     train_s = time.perf_counter() - start
     policy.save(directory / "policy")
