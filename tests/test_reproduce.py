@@ -91,3 +91,16 @@ def test_a_cell_interrupted_mid_training_resumes_from_its_checkpoint(tmp_path, m
     resumed, reference = (cell_dir(tmp_path / run_name, cell) / "policy" / "model.safetensors" for run_name in "ab")
     assert resumed.read_bytes() == reference.read_bytes()
     assert load_cell(tmp_path / "a", cell)["success_rate"] == load_cell(tmp_path / "b", cell)["success_rate"]
+
+
+def test_a_cell_with_action_chunks_trains_on_its_episodes_chunks(tmp_path):
+    import dataclasses
+
+    from stochact import load_policy
+    from stochact.reproduce import ensure_dataset, run_cell
+
+    cell = plan(ReproduceConfig(**TINY, out=tmp_path))[1]
+    cell = dataclasses.replace(cell, policy_kwargs={**cell.policy_kwargs, "chunk_size": 3}, fidelity=False)
+    record = run_cell(tmp_path, cell, ensure_dataset(tmp_path, cell))
+    assert record["episodes"] == 2
+    assert load_policy(cell_dir(tmp_path, cell) / "policy").chunk_size == 3
