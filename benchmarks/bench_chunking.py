@@ -30,14 +30,20 @@ def run_one(out: str, cell) -> dict:
 
     record = run_cell(Path(out), cell, ensure_dataset(Path(out), cell))
     return {"task": cell.task, "method": cell.method, "seed": cell.seed, "successes": record["successes"],
-            "episodes": record["episodes"], "failures": record["failures"], "train_s": round(record["train_seconds"], 1)}
+            "episodes": record["episodes"], "success_rate": record["success_rate"], "failures": record["failures"],
+            "train_s": round(record["train_seconds"], 1)}
 
 
 def one_step_cells() -> dict[tuple[str, str], list[dict]]:
+    """The committed one-step cells, per (task, method), as records `peer_robomimic.pooled` takes."""
+    from peer_robomimic import our_heads
+
     cells: dict[tuple[str, str], list[dict]] = {}
     for path in ONE_STEP:
-        for entry in json.loads(path.read_text())["cells"]:
-            cells.setdefault((entry["cell"]["task"], entry["cell"]["method"]), []).append(entry["result"])
+        results = json.loads(path.read_text())
+        for task in {entry["cell"]["task"] for entry in results["cells"]}:
+            for method, records in our_heads(task, results).items():
+                cells.setdefault((task, method), []).extend(records)
     return cells
 
 
@@ -52,7 +58,7 @@ def main() -> None:
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-    from stochact.evaluate import wilson_interval
+    from peer_robomimic import pooled
     from stochact.reproduce import ReproduceConfig, plan
 
     chunk = json.loads(args.chunk)
@@ -69,16 +75,15 @@ def main() -> None:
     for record in chunked:
         emit({**record, "chunk": chunk})
     baseline = one_step_cells()
+    eval_seeds = {cell.eval_seed for cell in cells}
     for task in config.tasks:
         for method in config.methods:
-            mine = [r for r in chunked if r["task"] == task and r["method"] == method]
-            wins, total = sum(r["successes"] for r in mine), sum(r["episodes"] for r in mine)
-            summary = {"task": task, "method": method, "chunk": chunk, "success": round(wins / total, 3),
-                       "ci95": [round(x, 3) for x in wilson_interval(wins, total)]}
-            before = [r for r in baseline.get((task, method), []) if r["seed"] in {100_000 + 1000 * s for s in range(args.seeds)}]
+            stats = pooled([r for r in chunked if r["task"] == task and r["method"] == method])
+            summary = {"task": task, "method": method, "chunk": chunk, "success": stats["success"], "ci95": stats["ci95"]}
+            before = [r for r in baseline.get((task, method), []) if r["eval_seed"] in eval_seeds]
             if before:
-                wins, total = sum(r["successes"] for r in before), sum(r["episodes"] for r in before)
-                summary |= {"one_step_success": round(wins / total, 3), "one_step_ci95": [round(x, 3) for x in wilson_interval(wins, total)]}
+                stats = pooled(before)
+                summary |= {"one_step_success": stats["success"], "one_step_ci95": stats["ci95"]}
             emit(summary)
     if args.out is not None:
         args.out.write_text("".join(json.dumps(line) + "\n" for line in lines))

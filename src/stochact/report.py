@@ -76,7 +76,8 @@ def _num(value: float | None, digits: int = 2) -> str:
 
 def _image_size(config: dict[str, Any]) -> str:
     """" (64x64 px)" for a run from pixels; configs written before the image size was a setting had 64."""
-    return f" ({config.get('arm_image_size', 64)}x{config.get('arm_image_size', 64)} px)" if config["arm_obs"] == "image" else ""
+    size = config.get("arm_image_size", 64)
+    return f" ({size}x{size} px)" if config["arm_obs"] == "image" else ""
 
 
 def _diagnostics_rows(task: str, methods: dict[str, dict[str, Any]]) -> list[str]:

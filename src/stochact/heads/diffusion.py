@@ -65,7 +65,8 @@ class DiffusionHead(DenoisingHead):
         self.register_buffer("alphas_cumprod", alphas_cumprod, persistent=False)  # (T,)
         levels = self.sampling_levels()
         signal = alphas_cumprod[levels].tolist() + [1.0]  # the last step lands on the clean action
-        self.ddim_steps = [(a, p) for a, p in zip(signal[:-1], signal[1:])]  # (alpha_bar now, alpha_bar next)
+        # (alpha_bar now, alpha_bar next, sigma^2): of the next level's noise, the share sigma^2 is fresh (DDIM's Eq. 16).
+        self.ddim_steps = [(a, p, config.eta**2 * (1 - p) / (1 - a) * (1 - a / p)) for a, p in zip(signal[:-1], signal[1:])]
         low = torch.where(self.categorical_columns, -1.0, -UNFITTED_RANGE)
         self.register_buffer("low", low)  # (E,) clip range of the clean-action estimate
         self.register_buffer("high", -low)
@@ -91,12 +92,10 @@ class DiffusionHead(DenoisingHead):
         return noisy, levels / self.config.train_timesteps, noise
 
     def integrate(self, predict: Predict, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        for i, (signal, next_signal) in enumerate(self.ddim_steps):
+        for i, (signal, next_signal, fresh) in enumerate(self.ddim_steps):
             noise = predict(i, x)
             clean = torch.sub(x, noise, alpha=math.sqrt(1 - signal)).div_(math.sqrt(signal)).clamp_(self.low, self.high)
             noise = torch.sub(x, clean, alpha=math.sqrt(signal)).div_(math.sqrt(1 - signal))  # the noise x implies
-            # DDIM's Eq. 16: of the next level's noise, the share sigma^2 is fresh.
-            fresh = self.config.eta**2 * (1 - next_signal) / (1 - signal) * (1 - signal / next_signal)
             x = torch.add(clean.mul_(math.sqrt(next_signal)), noise, alpha=math.sqrt(1 - next_signal - fresh))
             if fresh > 0:
                 x.add_(normal(tuple(x.shape), generator, x.device), alpha=math.sqrt(fresh))
