@@ -1,5 +1,6 @@
 """End to end on a tiny configuration: collect -> train -> evaluate -> report, then resume."""
 
+import dataclasses
 import json
 
 import pytest
@@ -7,7 +8,7 @@ from typer.testing import CliRunner
 
 from stochact import checkpoint
 from stochact.cli import app
-from stochact.reproduce import ReproduceConfig, cell_dir, finished, load_cell, plan, run, trained_steps
+from stochact.reproduce import ReproduceConfig, cell_dir, check_supported, finished, load_cell, plan, run, trained_steps
 
 TINY = dict(tasks=("DriveStraight",), methods=("independent", "autoregressive"), seeds=1, episodes=2, steps=20, workers=1)
 
@@ -50,6 +51,18 @@ def test_the_arm_runs_from_pixels_of_the_chosen_size_and_the_car_is_untouched():
     assert by_task["Reach"] == {"obs_mode": "image", "image_size": 96}
     assert "obs_mode" not in by_task["DriveStraight"]
     assert plan(ReproduceConfig(tasks=("Reach",), methods=("independent",), seeds=1))[0].env_kwargs == {"obs_mode": "state"}
+
+
+def test_the_joint_head_bins_the_cars_pwm_and_unsupported_cells_are_refused_before_any_runs():
+    cells = plan(ReproduceConfig(tasks=("DriveStraight", "Reach"), methods=("joint", "independent"), seeds=1))
+    kwargs = {(c.task, c.method): c.policy_kwargs for c in cells}
+    assert kwargs[("DriveStraight", "joint")]["continuous"] == "bins"
+    assert kwargs[("DriveStraight", "independent")]["continuous"] == "values"  # the paper's GMM-4 stays
+    check_supported(cells)
+
+    unsupported = dataclasses.replace(cells[0], policy_kwargs={**cells[0].policy_kwargs, "continuous": "values"})
+    with pytest.raises(ValueError, match=r"^DriveStraight/joint: the joint head needs an all-categorical action space"):
+        check_supported([unsupported])
 
 
 def test_bad_input_is_one_line_and_non_zero(tmp_path):

@@ -45,6 +45,8 @@ class TaskSetup:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Overrides for `make_policy` (the car uses the paper's FC128-ReLU-FC16 encoder and GMM-4 heads)."""
+    method_policy_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Further overrides for one method, on top of `policy_kwargs`."""
     action_names: tuple[str, ...] = ()
     """Labels of the action dimensions in the histograms."""
     steps: int = 3000
@@ -56,18 +58,20 @@ class TaskSetup:
 
 CAR_NETWORK = {"trunk_sizes": (128,), "feature_dim": 16, "continuous": "values"}
 """The paper's car network (FC128-ReLU-FC16), and its Gaussian mixtures over the PWM values (not bins)."""
+CAR_METHODS = {"joint": {"continuous": "bins"}}
+"""The joint head's one categorical over every action needs the PWM values binned (32 x 32 joint values)."""
 CAR_ACTIONS = ("left PWM", "right PWM")
 ARM_ACTIONS = ("x move", "y move", "z move", "gripper")
 TASKS: dict[str, TaskSetup] = {
     "DriveStraight": TaskSetup(
         "stochact/DriveStraight-v0", 10, "success",
         {"independent": 0.60, "autoregressive": 0.90, "gan": 0.70, "variational": 0.90}, policy_kwargs=CAR_NETWORK,
-        action_names=CAR_ACTIONS, steps=5000,
+        method_policy_kwargs=CAR_METHODS, action_names=CAR_ACTIONS, steps=5000,
     ),
     "LineFollow": TaskSetup(
         "stochact/LineFollow-v0", 10, "time",
         {"independent": 90.28, "autoregressive": 70.28, "gan": 85.1, "variational": 66.9}, policy_kwargs=CAR_NETWORK,
-        action_names=CAR_ACTIONS, steps=5000,
+        method_policy_kwargs=CAR_METHODS, action_names=CAR_ACTIONS, steps=5000,
     ),
     "Reach": TaskSetup(
         "stochact/Reach-v0", 15, "success",
@@ -181,13 +185,35 @@ def task_env_kwargs(config: ReproduceConfig, setup: TaskSetup) -> dict[str, Any]
 def plan(config: ReproduceConfig) -> list[Cell]:
     return [
         Cell(
-            task, method, seed, TASKS[task].env_id, task_env_kwargs(config, TASKS[task]), dict(TASKS[task].policy_kwargs),
+            task, method, seed, TASKS[task].env_id, task_env_kwargs(config, TASKS[task]),
+            {**TASKS[task].policy_kwargs, **TASKS[task].method_policy_kwargs.get(method, {})},
             TASKS[task].demos, config.steps or TASKS[task].steps, config.episodes, config.fidelity,
         )
         for task in config.tasks
         for method in config.methods
         for seed in range(config.seeds)
     ]
+
+
+def check_supported(cells: list[Cell]) -> None:
+    """Raise ValueError naming the task and method if a method cannot take a task's spaces, before any cell runs."""
+    import gymnasium as gym
+
+    import stochact
+
+    checked: set[str] = set()
+    for cell in cells:
+        key = json.dumps([cell.env_id, cell.env_kwargs, cell.method, cell.policy_kwargs], sort_keys=True)
+        if key in checked:
+            continue
+        checked.add(key)
+        env = gym.make(cell.env_id, **cell.env_kwargs)
+        try:
+            stochact.make_policy(cell.method, env.observation_space, env.action_space, **cell.policy_kwargs)
+        except ValueError as error:
+            raise ValueError(f"{cell.task}/{cell.method}: {error}") from None
+        finally:
+            env.close()
 
 
 def _json(value: Any) -> Any:
@@ -296,6 +322,7 @@ def run(config: ReproduceConfig, log=print) -> dict[str, Any]:
 
     out = _writable_dir(config.out)
     cells = plan(config)
+    check_supported(cells)
     start = time.perf_counter()
     todo = [c for c in cells if not finished(out, c)]
     log(f"{len(cells)} cells ({len(cells) - len(todo)} already finished in {out}), {len(todo)} to run")
