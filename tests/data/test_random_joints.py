@@ -15,9 +15,11 @@ CONTINUOUS_SEEDS = (1,)
 
 
 @functools.cache
-def measured(kind: str, seed: int, method: str, bin_offsets: bool = False) -> dict[str, float]:
+def measured(kind: str, seed: int, method: str, bin_offsets: bool = False, **overrides) -> dict[str, float]:
     problem = random_categorical_joint(seed) if kind == "categorical" else random_continuous_joint(seed)
-    policy = stochact.make_policy(method, problem.observation_space, problem.action_space, seed=0, bin_offsets=bin_offsets)
+    policy = stochact.make_policy(
+        method, problem.observation_space, problem.action_space, seed=0, bin_offsets=bin_offsets, **overrides
+    )
     stochact.train(policy, problem.demonstrations, steps=STEPS, batch_size=128, seed=0, progress=False)
     result = problem.measure(policy, samples_per_probe=2000)
     print(kind, seed, method, result)
@@ -52,6 +54,12 @@ def test_random_continuous_joints_keep_their_components_apart():
 @pytest.mark.parametrize("method", ["autoregressive", "variational", "joint"])
 def test_joint_models_fit_random_categorical_joints(method, seed):
     assert measured("categorical", seed, method)["tv_max"] <= 0.08
+
+
+def test_annealing_lets_the_variational_head_fit_a_joint_the_plain_exact_objective_misses():
+    # Problem 10: without annealing a latent value is starved before it finds a mode (TV 0.14 at this budget).
+    assert measured("categorical", 10, "variational")["tv_max"] <= 0.08
+    assert measured("categorical", 10, "variational", annealing=0.0)["tv_max"] > 0.08
 
 
 @pytest.mark.parametrize("seed", CATEGORICAL_SEEDS)

@@ -96,6 +96,23 @@ def test_joint_head_refuses_what_it_cannot_model():
         stochact.make_policy("joint", VECTOR, spaces.MultiDiscrete([10] * 4))
 
 
+def test_variational_anneals_its_exact_objective_into_the_negative_log_likelihood():
+    policy = stochact.make_policy("variational", VECTOR, DISCRETE, annealing=0.5, annealing_start=0.2, **SMALL)
+    rng = np.random.default_rng(0)
+    features = policy.encoder(policy.observation_tensors(random_batch(VECTOR, 32, rng)))
+    actions = torch.as_tensor(random_batch(DISCRETE, 32, rng))
+    nll = -policy.head.log_prob(features, actions).mean()
+    for progress, tempered in [(0.0, True), (0.25, True), (0.5, False), (0.9, False)]:
+        loss, metrics = policy.head.loss(features, actions, progress)
+        objective = loss - metrics["posterior_fit"]
+        assert metrics["nll"] == pytest.approx(nll.item(), rel=1e-5)
+        # Tempering with t < 1 only lowers -(1/t) log sum exp(t x) below the NLL (a power mean of the likelihoods).
+        assert (objective.item() < nll.item() - 1e-3) if tempered else objective.item() == pytest.approx(nll.item(), rel=1e-5)
+    for bad, message in [({"annealing": 1.5}, "annealing must be"), ({"annealing_start": 0.0}, "annealing_start must")]:
+        with pytest.raises(ValueError, match=message):
+            stochact.make_policy("variational", VECTOR, DISCRETE, **bad)
+
+
 def test_unknown_method_and_option_are_named():
     with pytest.raises(ValueError, match="unknown method 'pixelcnn'.*autoregressive"):
         stochact.make_policy("pixelcnn", VECTOR, DISCRETE)

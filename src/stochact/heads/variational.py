@@ -7,7 +7,9 @@
                             the correlation between them (which mode the expert chose)
 
 For a categorical latent, training maximises the exact marginal likelihood, summed over its `latent_size` values (the
-decoder runs once per value), and fits q to the exact posterior; the paper's beta-weighted ELBO,
+decoder runs once per value), tempered over the first part of training (deterministic annealing, as for mixture
+models fitted by EM) so that no value is starved before the values have split between the modes, and fits q to the
+exact posterior; the paper's beta-weighted ELBO,
 E_q[log p(a|o,z)] - beta * KL(q(z|o,a) || p(z|o)), with a straight-through Gumbel-softmax whose temperature is
 annealed, is one option away (`estimator="gumbel"`). The Gaussian latent trains on that ELBO with the
 reparameterisation trick. At test time z is drawn from the prior, never fixed at its mean, so every mode keeps
@@ -52,6 +54,14 @@ class VariationalConfig(IndependentConfig):
     apply. "gumbel": the paper's beta-ELBO with a one-sample straight-through Gumbel-softmax. On 20 random joints the
     Gumbel estimate (and the exactly summed ELBO with a learned q) left z encoding too little, emitting combinations
     off the support (README, "Random joints")."""
+    annealing: float = 0.3
+    """Fraction of training over which the exact estimator's likelihood is tempered (deterministic annealing): the
+    loss is -(1/t) log sum_z (p(z|o) p(a|o,z))^t with t rising geometrically from `annealing_start` to 1, so that
+    early on every latent value learns from every sample and values split between modes before any is starved.
+    Without it, latent values left unused made the head miss 5 of 20 random joints (README, "Random joints"); 0 turns
+    it off."""
+    annealing_start: float = 0.3
+    """Temperature exponent t at the start of annealing."""
     prior: Literal["learned", "uniform"] = "learned"
     """p(z | o) from a network (a conditional VAE, Sohn et al. 2015), or the paper's fixed uniform / N(0, I) p(z)."""
     beta: float = 0.1
@@ -75,6 +85,10 @@ class VariationalConfig(IndependentConfig):
             raise ValueError(f"estimator must be 'exact' or 'gumbel', got {self.estimator!r}")
         if self.latent_size < 1:
             raise ValueError(f"latent_size must be >= 1, got {self.latent_size}")
+        if not 0 <= self.annealing <= 1:
+            raise ValueError(f"annealing must be a fraction of training in [0, 1], got {self.annealing}")
+        if not 0 < self.annealing_start <= 1:
+            raise ValueError(f"annealing_start must be in (0, 1], got {self.annealing_start}")
         if not 0 <= self.kl_warmup <= 1:
             raise ValueError(f"kl_warmup must be a fraction of training in [0, 1], got {self.kl_warmup}")
         if self.beta < 0:
@@ -145,9 +159,12 @@ class VariationalHead(Head):
         if self.latent == "categorical" and cfg.estimator == "exact":
             joint = F.log_softmax(self._prior(features), dim=-1) + self._log_likelihood_per_latent(features, actions)
             nll = -torch.logsumexp(joint, dim=-1).mean()  # -log p(a|o), summed over z exactly
-            # q is fitted to the exact posterior; it does not shape the prior or decoder, whose gradients are exact.
-            posterior_fit = -(F.softmax(joint.detach(), dim=-1) * F.log_softmax(posterior, dim=-1)).sum(-1).mean()
-            return nll + posterior_fit, {"nll": nll.item(), "posterior_fit": posterior_fit.item()}
+            t = cfg.annealing_start ** max(0.0, 1 - progress / cfg.annealing) if cfg.annealing > 0 else 1.0
+            objective = -torch.logsumexp(t * joint, dim=-1).mean() / t  # the NLL itself once annealing is over
+            # q is fitted to the exact (tempered) posterior; it does not shape the prior or decoder, whose gradients
+            # are exact.
+            posterior_fit = -(F.softmax(t * joint.detach(), dim=-1) * F.log_softmax(posterior, dim=-1)).sum(-1).mean()
+            return objective + posterior_fit, {"nll": nll.item(), "posterior_fit": posterior_fit.item()}
         if self.latent == "categorical":
             temperature = cfg.temperature_start * (cfg.temperature_end / cfg.temperature_start) ** progress
             z = F.gumbel_softmax(posterior, tau=temperature, hard=True)
