@@ -3,12 +3,17 @@
     python benchmarks/bench_external.py                       # 2 tasks x 4 methods x 3 seeds x 50 episodes
     python benchmarks/bench_external.py --seeds 1 --episodes 10 --methods deterministic,autoregressive
     python benchmarks/bench_external.py --policy-kwargs '{"chunk_size": 4}'   # action chunks of 4, all executed
+    python benchmarks/bench_external.py --velocities                     # Fetch's full observation
 
 Needs the `robotics` extra (gymnasium-robotics pins mujoco < 3.4: use its own virtual environment). Per task it
 records `--demos` demonstrations with the task's scripted demonstrator (`stochact.experts.fetch`), trains every
 method on them with the library's defaults, and evaluates each policy on held-out episode seeds. Prints one JSON line
 per (task, method, seed) cell, then one per (task, method) with the success pooled over seeds and its 95% Wilson
 interval.
+
+By default the policies do not see the 11 velocity entries of Fetch's observation (`WITHOUT_VELOCITIES`): with them,
+the likelihood heads learned that a gripper at rest has arrived, and once they drew a stop they stayed (README,
+"Third-party tasks").
 """
 
 from __future__ import annotations
@@ -29,6 +34,9 @@ DEMOS = 50
 """Demonstrations per task, all from episode seeds 0, 1, ..."""
 STEPS = 3000
 """Adam steps per training run."""
+WITHOUT_VELOCITIES = {"ignore": ["observation[14:25]"]}
+"""Policy options that hide the block's linear and angular velocity, the gripper's and the fingers' (entries 14-24 of
+Fetch's `observation`): velocity says what the last action was, and a policy that reads it copies it."""
 
 
 def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict) -> dict:
@@ -70,6 +78,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=STEPS)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--policy-kwargs", default="{}", help="JSON overrides for make_policy, applied where a method has them.")
+    parser.add_argument("--velocities", action="store_true", help="Let the policies see Fetch's velocity entries.")
     parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -90,7 +99,8 @@ def main() -> None:
             summary = collect(task, args.demos, seed=0, out=dataset, progress=False)
             emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
                   "demonstrator_success": summary.successes / summary.episodes})
-            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, json.loads(args.policy_kwargs))
+            overrides = {**({} if args.velocities else WITHOUT_VELOCITIES), **json.loads(args.policy_kwargs)}
+            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides)
                      for m in args.methods.split(",") for s in range(args.seeds)]
         start = time.perf_counter()
         with ProcessPoolExecutor(args.workers) as pool:

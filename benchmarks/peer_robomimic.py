@@ -301,7 +301,7 @@ def pooled(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------------------------- the table
 OUR_RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results" / "results.json"
-OUR_FETCH_RESULTS = OUR_RESULTS.parent / "fetch_external.jsonl"
+OUR_FETCH_RESULTS = OUR_RESULTS.parent / "fetch_external_velocities.jsonl"
 TABLE_HEADER = """# stochact's heads beside robomimic 0.3.0's BC policies
 
 Written by `python benchmarks/peer_robomimic.py --out OUT --markdown docs/results/peers.md` from the grid's
@@ -310,7 +310,8 @@ same demonstrations (the reproduction's: 15 per arm task, 10 per car task, per s
 bench_external.py's 50, the same for every seed) for the same number of gradient steps at batch 64, and evaluated
 on the same 50 episode seeds per training seed with the same success judgement. Success is pooled over the seeds
 run, with its 95% Wilson interval. stochact's rows are the committed reproduction (docs/results/results.json) and
-Fetch benchmark (docs/results/fetch_external.jsonl; training times there are from runs with 2 workers on 2 shared cores);
+Fetch benchmark with Fetch's full observation, velocities included, as robomimic saw it
+(docs/results/fetch_external_velocities.jsonl; training times there are from runs with 2 workers on 2 shared cores);
 robomimic's were trained with 1 worker on the same 2 shared cores, so their times are inflated by the load too.
 Batch-1 latency is the median time of one action on demonstration observations, one thread, measured here for
 both (stochact's on its untrained heads of the same architecture). On the arm tasks (MultiDiscrete actions)
@@ -369,7 +370,7 @@ def _row(name: str, stats: dict[str, Any], time_metric: bool) -> str:
 
 
 def write_table(log: Path, path: Path) -> None:
-    """docs/results/peers.md's table: our heads (results.json, fetch_external.jsonl) beside the robomimic cells in
+    """docs/results/peers.md's table: our heads (results.json, fetch_external_velocities.jsonl) beside the robomimic cells in
     `log`; the Fetch datasets are read from `log`'s folder (OUT/data/), where `--tasks fetch` collected them."""
     import bench_external
     from stochact.reproduce import TASKS

@@ -37,6 +37,41 @@ def test_goal_difference_can_be_turned_off():
     assert policy.encoder.vectors(policy.observation_tensors(goal_observations(2))).shape == (2, 11)
 
 
+def test_ignored_entries_never_reach_the_policy_and_survive_a_checkpoint(tmp_path):
+    policy = stochact.make_policy("autoregressive", GOAL_ENV, ACTIONS, ignore=["observation[1:3]", "achieved_goal"], **SMALL)
+    obs = goal_observations(6)
+    vectors = policy.encoder.vectors(policy.observation_tensors(obs)).numpy()
+    kept = np.concatenate([obs["desired_goal"], obs["observation"][:, [0, 3, 4]], obs["desired_goal"] - obs["achieved_goal"]], 1)
+    np.testing.assert_allclose(vectors, kept, rtol=1e-6)  # the goal difference still uses the ignored achieved goal
+
+    demos = stochact.Demonstrations(goal_observations(32), np.random.default_rng(1).uniform(-1, 1, (32, 4)).astype(np.float32))
+    stochact.train(policy, demos, steps=5, progress=False)
+    loaded = stochact.load_policy(policy.save(tmp_path / "ckpt"))
+    changed = copy.deepcopy(obs)
+    changed["observation"][:, 1:3] += 100.0
+    draws = [p.sample(o, generator=torch.Generator().manual_seed(0)) for p, o in [(policy, obs), (loaded, obs), (loaded, changed)]]
+    np.testing.assert_array_equal(draws[0], draws[1])
+    np.testing.assert_array_equal(draws[1], draws[2])
+
+
+@pytest.mark.parametrize(
+    "ignore, message",
+    [
+        (["observation[1:2"], "is not 'key', 'key\\[start:stop\\]'"),
+        (["velocity"], "no vector observation entry 'velocity' \\(vector entries: achieved_goal, desired_goal, observation\\)"),
+        (["observation[7:9]"], "selects nothing of 'observation''s 5 values"),
+    ],
+)
+def test_a_bad_ignore_entry_is_named(ignore, message):
+    with pytest.raises(ValueError, match=message):
+        stochact.make_policy("deterministic", GOAL_ENV, ACTIONS, ignore=ignore, **SMALL)
+
+
+def test_a_plain_box_observation_ignores_by_slice():
+    policy = stochact.make_policy("deterministic", spaces.Box(-1, 1, (6,)), ACTIONS, ignore=["[-2:]"], **SMALL)
+    assert policy.encoder.obs_mean.shape == (4,)
+
+
 @pytest.mark.parametrize(
     "space, width",
     [

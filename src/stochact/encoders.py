@@ -6,6 +6,7 @@ are normalised with statistics from the demonstrations and concatenated, and an 
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Literal
 
@@ -70,6 +71,11 @@ class EncoderConfig:
     """For goal-conditioned observations (Gymnasium-Robotics' `desired_goal` and `achieved_goal` keys, same
     shape), also feed `desired_goal - achieved_goal`: the distance to go, which decides when to stop, is then an
     input rather than something a small dataset must teach the network to subtract."""
+    ignore: tuple[str, ...] = ()
+    """Vector entries the policy does not see: "key[start:stop]" (a slice of a Dict entry), "key" (a whole entry) or
+    "[start:stop]" (a plain Box observation). For inputs that give away the demonstrator's last action: a policy that
+    reads its own velocity can learn that standing still means done (copycat behaviour, de Haan et al.'s causal
+    confusion), and a stochastic policy that once draws "stop" then stays stopped."""
 
     def __post_init__(self) -> None:
         self.trunk_sizes = tuple(int(s) for s in self.trunk_sizes)
@@ -92,6 +98,37 @@ class EncoderConfig:
             raise ValueError(f"image_pooling must be 'flatten' or 'spatial_softmax', got {self.image_pooling!r}")
         if self.keypoints < 1:
             raise ValueError(f"keypoints must be >= 1, got {self.keypoints}")
+        self.ignore = tuple(str(entry) for entry in self.ignore)
+        for entry in self.ignore:
+            if IGNORE_ENTRY.fullmatch(entry) is None:
+                raise ValueError(f"ignore entry {entry!r} is not 'key', 'key[start:stop]' or '[start:stop]'")
+
+
+IGNORE_ENTRY = re.compile(r"(?P<key>[^\[\]]*)(\[(?P<start>-?\d*):(?P<stop>-?\d*)\])?")
+"""The syntax of an `EncoderConfig.ignore` entry."""
+
+
+def kept_columns(fields: list[tuple[str | None, int]], ignore: tuple[str, ...]) -> list[int]:
+    """Columns of the concatenated vector entries ((key, width) in order) that `ignore` leaves in."""
+    offsets, start = {}, 0
+    for key, width in fields:
+        offsets[key] = (start, width)
+        start += width
+    dropped: set[int] = set()
+    for entry in ignore:
+        match = IGNORE_ENTRY.fullmatch(entry)
+        key = match["key"] or None
+        if key not in offsets:
+            known = ", ".join(str(k) for k in offsets) or "none"
+            raise ValueError(f"ignore entry {entry!r}: no vector observation entry {key!r} (vector entries: {known})")
+        offset, width = offsets[key]
+        span = range(width)
+        if match["start"] is not None:
+            span = span[slice(int(match["start"]) if match["start"] else None, int(match["stop"]) if match["stop"] else None)]
+        if not span:
+            raise ValueError(f"ignore entry {entry!r} selects nothing of {key!r}'s {width} values")
+        dropped.update(offset + i for i in span)
+    return [i for i in range(start) if i not in dropped]
 
 
 def mlp(sizes: list[int], activate_last: bool = False) -> nn.Sequential:
@@ -205,7 +242,9 @@ class ObservationEncoder(nn.Module):
         is_goal_env = GOAL_KEYS[0] in shapes and shapes[GOAL_KEYS[0]] == shapes.get(GOAL_KEYS[1])
         self.goal_keys = GOAL_KEYS if config.goal_difference and is_goal_env else None
         self.images = nn.ModuleDict({str(f.key): ImageEncoder(f.shape, config) for f in spec.fields if f.kind == "image"})
-        vector_width = sum(f.shape[0] for f in spec.fields if f.kind == "vector")
+        kept = kept_columns([(f.key, f.shape[0]) for f in spec.fields if f.kind == "vector"], config.ignore)
+        self.register_buffer("kept_columns", torch.tensor(kept, dtype=torch.long), persistent=False)
+        vector_width = len(kept)
         if self.goal_keys is not None:
             vector_width += shapes[GOAL_KEYS[0]][0]
         self.register_buffer("obs_mean", torch.zeros(vector_width))
@@ -223,8 +262,8 @@ class ObservationEncoder(nn.Module):
         self.obs_std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 
     def vectors(self, observations: dict[str | None, torch.Tensor]) -> torch.Tensor:
-        """Concatenated raw vector entries (and the goal difference), (B, vector_width)."""
-        parts = [observations[key] for key in self.vector_keys]
+        """Concatenated raw vector entries less the ignored ones (and the goal difference), (B, vector_width)."""
+        parts = [torch.cat([observations[key] for key in self.vector_keys], dim=1)[:, self.kept_columns]] if self.vector_keys else []
         if self.goal_keys is not None:
             desired, achieved = self.goal_keys
             parts.append(observations[desired] - observations[achieved])
