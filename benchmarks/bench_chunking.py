@@ -1,7 +1,8 @@
-"""Action chunks on the arm tasks: each head trained to predict 4 actions per observation and executing all 4,
-beside the same head predicting one (the committed reproduction's cells).
+"""Action chunks on our tasks: each head trained to predict 4 actions per observation and executing all 4, beside
+the same head predicting one (the committed reproduction's cells).
 
     python benchmarks/bench_chunking.py                        # 3 arm tasks x 4 methods x 3 seeds x 50 episodes
+    python benchmarks/bench_chunking.py --tasks DriveStraight,LineFollow    # the car (LineFollow: also the time)
     python benchmarks/bench_chunking.py --methods flow --seeds 1 --chunk '{"chunk_size": 8, "temporal_ensemble": 0.01}'
 
 Every cell is a reproduction cell (`stochact.reproduce`: the same demonstrations, seeds, training budget and
@@ -31,7 +32,7 @@ def run_one(out: str, cell) -> dict:
     record = run_cell(Path(out), cell, ensure_dataset(Path(out), cell))
     return {"task": cell.task, "method": cell.method, "seed": cell.seed, "successes": record["successes"],
             "episodes": record["episodes"], "success_rate": record["success_rate"], "failures": record["failures"],
-            "train_s": round(record["train_seconds"], 1)}
+            "completion_time_mean_s": record["completion_time_mean_s"], "train_s": round(record["train_seconds"], 1)}
 
 
 def one_step_cells() -> dict[tuple[str, str], list[dict]]:
@@ -79,11 +80,13 @@ def main() -> None:
     for task in config.tasks:
         for method in config.methods:
             stats = pooled([r for r in chunked if r["task"] == task and r["method"] == method])
-            summary = {"task": task, "method": method, "chunk": chunk, "success": stats["success"], "ci95": stats["ci95"]}
+            summary = {"task": task, "method": method, "chunk": chunk, "success": stats["success"], "ci95": stats["ci95"],
+                       "completion_time_s": stats["completion_time_s"]}
             before = [r for r in baseline.get((task, method), []) if r["eval_seed"] in eval_seeds]
             if before:
                 stats = pooled(before)
-                summary |= {"one_step_success": stats["success"], "one_step_ci95": stats["ci95"]}
+                summary |= {"one_step_success": stats["success"], "one_step_ci95": stats["ci95"],
+                            "one_step_completion_time_s": stats["completion_time_s"]}
             emit(summary)
     if args.out is not None:
         args.out.write_text("".join(json.dumps(line) + "\n" for line in lines))
