@@ -36,8 +36,9 @@ def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     problem, policy = trained(method, "continuous")
     result = problem.measure(policy)
     print(method, result)
-    # Measured at 2000 steps: energy distance 0.015 (diffusion), 0.005 (flow), a second draw of the truth 0.002;
-    # off-support 5.3% and 5.6% (1.4% and 2.3% with low_noise_emphasis=3, which costs the arm tasks their modes).
+    # Measured at 2000 steps: energy distance 0.006 (diffusion), 0.005 (flow), a second draw of the truth 0.002;
+    # off-support 4.1% and 5.6% (diffusion with eta=0: 0.015 and 5.3%; both about 2% with low_noise_emphasis=3,
+    # which costs the arm tasks their modes).
     assert result["energy_distance"] <= 0.02
     assert result["off_support"] <= 0.08
 

@@ -31,9 +31,10 @@ UNFITTED_RANGE = 3.0
 class DiffusionConfig(DenoisingConfig):
     train_timesteps: int = 100
     """Discrete noise levels of DDPM training (Diffusion Policy uses 100); DDIM samples a subset of them."""
-    eta: float = 0.0
+    eta: float = 1.0
     """DDIM's stochasticity (Song et al.'s eta): 0 is the deterministic DDIM step, 1 re-draws as much fresh noise at
-    each step as DDPM's ancestral sampler."""
+    each step as DDPM's ancestral sampler. 1 by measurement: on our five tasks it raised success everywhere (Reach
+    52% to 78%, PushPen 91% to 95%, PickPlace 90% to 95%; README, "Beyond the paper") and left Fetch unchanged."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
