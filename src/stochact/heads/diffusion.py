@@ -1,9 +1,9 @@
 """A conditional denoising diffusion head in the style of Diffusion Policy (Chi et al., 2023).
 
-Training is DDPM's (Ho et al., 2020): noise the encoded action to a random level k of `train_timesteps` (drawn
-weighted towards low noise, see `low_noise_emphasis`) and regress the noise. The noise levels follow the cosine
-schedule (Nichol & Dhariwal, 2021). Sampling is deterministic DDIM
-(Song et al., 2021) over `sampling_steps` levels spaced "trailing" from the noisiest one (Lin et al., 2024), so the
+Training is DDPM's (Ho et al., 2020): noise the encoded action to a random level k of `train_timesteps` (uniform
+by default, see `low_noise_emphasis`) and regress the noise. The noise levels follow the cosine schedule (Nichol &
+Dhariwal, 2021). Sampling is DDIM (Song et al., 2021), with fresh noise at each step by default (`eta`), over
+`sampling_steps` levels spaced "trailing" from the noisiest one (Lin et al., 2024), so the
 first step starts from pure noise. Each step's estimate of the clean action is clipped to the demonstrations' range,
 as Diffusion Policy clips to its [-1, 1] normalisation: with noise prediction, the first steps divide by a signal
 scale near 0 and would otherwise throw the estimate far outside the data. The step then continues with the noise
