@@ -243,7 +243,8 @@ class ObservationEncoder(nn.Module):
         self.goal_keys = GOAL_KEYS if config.goal_difference and is_goal_env else None
         self.images = nn.ModuleDict({str(f.key): ImageEncoder(f.shape, config) for f in spec.fields if f.kind == "image"})
         kept = kept_columns([(f.key, f.shape[0]) for f in spec.fields if f.kind == "vector"], config.ignore)
-        self.register_buffer("kept_columns", torch.tensor(kept, dtype=torch.long), persistent=False)
+        # Only a policy that ignores something pays for the column gather on every forward pass.
+        self.register_buffer("kept_columns", torch.tensor(kept) if config.ignore else None, persistent=False)
         vector_width = len(kept)
         if self.goal_keys is not None:
             vector_width += shapes[GOAL_KEYS[0]][0]
@@ -263,7 +264,9 @@ class ObservationEncoder(nn.Module):
 
     def vectors(self, observations: dict[str | None, torch.Tensor]) -> torch.Tensor:
         """Concatenated raw vector entries less the ignored ones (and the goal difference), (B, vector_width)."""
-        parts = [torch.cat([observations[key] for key in self.vector_keys], dim=1)[:, self.kept_columns]] if self.vector_keys else []
+        parts = [observations[key] for key in self.vector_keys]
+        if self.kept_columns is not None:
+            parts = [torch.cat(parts, dim=1)[:, self.kept_columns]]
         if self.goal_keys is not None:
             desired, achieved = self.goal_keys
             parts.append(observations[desired] - observations[achieved])
