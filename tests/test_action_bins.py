@@ -88,3 +88,14 @@ def test_checkpoints_carry_the_bin_edges_and_decode_only_demonstrated_values(tmp
     torch.testing.assert_close(loaded.action_bins.edges, policy.action_bins.edges)
     sampled = loaded.sample(obs[:50], generator=torch.Generator().manual_seed(0))
     assert set(np.unique(sampled)) <= set(KEYS.tolist())
+
+
+def test_the_head_layout_marks_which_categories_are_bins_of_continuous_values():
+    mixed = spaces.Tuple((spaces.Discrete(3), spaces.Box(-1, 1, (2,), np.float32)))
+    bins = ActionBins(ActionSpec(mixed), ActionConfig(bin_offsets=True), use_bins=True)
+    head = bins.head_spec  # Discrete(3), then per Box value: its bin, its offset
+    assert [(d.kind, d.binned) for d in head.dims] == [
+        ("categorical", False), ("categorical", True), ("continuous", False), ("categorical", True), ("continuous", False)
+    ]
+    assert head.from_continuous and not ActionSpec(spaces.MultiDiscrete([3, 2])).from_continuous
+    assert [d.binned for d in head.repeated(2).dims] == [False, True, False, True, False] * 2

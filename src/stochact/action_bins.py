@@ -77,7 +77,8 @@ class ActionBins(nn.Module):
                     parts.append(spaces.Box(-np.inf, np.inf, (1,), np.float32))
             else:
                 parts.append(dim.space())
-        self.head_spec = spec if not self.binned else ActionSpec(spaces.Tuple(parts))
+        binned_columns = [self.head_index[i] for i in self.binned]
+        self.head_spec = spec if not self.binned else ActionSpec(spaces.Tuple(parts), binned_columns)
         edges = np.zeros((len(self.binned), self.num_bins + 1), dtype=np.float32)
         for row, i in enumerate(self.binned):
             low, high = spec.dims[i].low, spec.dims[i].high

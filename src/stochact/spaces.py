@@ -9,7 +9,8 @@ value. Observations are `Box` vectors, `Box` uint8 images (H, W, C), or a `Dict`
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -30,6 +31,8 @@ class ActionDim:
     offset: int = 0
     low: float = -math.inf
     high: float = math.inf
+    binned: bool = False
+    """A categorical dimension whose categories are bins of a continuous one (`stochact.action_bins`)."""
 
     def space(self) -> spaces.Space:
         """This dimension alone as a Gymnasium space: `Discrete` for a categorical one, a 1-D `Box` otherwise."""
@@ -65,9 +68,11 @@ def _action_dims(space: spaces.Space) -> list[ActionDim]:
 class ActionSpec:
     """The action space as a flat list of typed dimensions, with conversion to and from the env's layout."""
 
-    def __init__(self, space: spaces.Space):
+    def __init__(self, space: spaces.Space, binned: Sequence[int] = ()):
+        """`binned`: the dimensions (categorical in `space`) that stand for bins of continuous ones."""
         self.space = space
-        self.dims: tuple[ActionDim, ...] = tuple(_action_dims(space))
+        dims = _action_dims(space)
+        self.dims: tuple[ActionDim, ...] = tuple(replace(d, binned=True) if i in binned else d for i, d in enumerate(dims))
         self._offsets = np.array([d.offset for d in self.dims], dtype=np.float64)
         self._categorical = np.array([d.kind == "categorical" for d in self.dims])
 
@@ -77,6 +82,11 @@ class ActionSpec:
     @property
     def all_categorical(self) -> bool:
         return bool(self._categorical.all())
+
+    @property
+    def from_continuous(self) -> bool:
+        """Whether any dimension is continuous in the environment, kept continuous or binned."""
+        return any(d.kind == "continuous" or d.binned for d in self.dims)
 
     @property
     def categorical_mask(self) -> np.ndarray:
@@ -92,7 +102,8 @@ class ActionSpec:
         dimension `t * len(self) + d` is dimension d of step t. The spec itself for `times` 1."""
         if times == 1:
             return self
-        return ActionSpec(spaces.Tuple([dim.space() for dim in self.dims] * times))
+        binned = [t * len(self) + i for t in range(times) for i, d in enumerate(self.dims) if d.binned]
+        return ActionSpec(spaces.Tuple([dim.space() for dim in self.dims] * times), binned)
 
     def to_model(self, actions: Any) -> np.ndarray:
         """Env-layout actions (batched) -> float32 (B, D) of category indices / values, validated."""

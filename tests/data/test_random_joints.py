@@ -79,9 +79,12 @@ def test_autoregressive_with_bin_offsets_fits_random_continuous_joints(seed):
 
 
 @pytest.mark.parametrize("seed", CONTINUOUS_SEEDS)
-def test_variational_fits_random_continuous_joints_closer_than_independent(seed):
-    # It misses the 3% off-support that autoregressive meets (a factorised decoder per latent value approximates thin
-    # lines by boxes), and its figures swing with float rounding: 7% off-support on one CPU thread, 23% on two.
-    result, independent = measured("continuous", seed, "variational"), measured("continuous", seed, "independent")
-    assert result["energy_distance"] <= independent["energy_distance"] / 2
-    assert result["off_support"] < independent["off_support"]
+def test_variational_fits_random_continuous_joints_as_closely_as_autoregressive(seed):
+    # Its default decoder for continuous actions is autoregressive within each latent value; the factorised one
+    # (the paper's) approximates thin diagonal lines by boxes. Measured: 3.0% off-support (factorised 5.8%), energy
+    # distance 0.003 at worst; the bound leaves a margin for float rounding across platforms.
+    result = measured("continuous", seed, "variational")
+    assert result["off_support"] <= 0.045
+    assert result["energy_distance_max"] <= 0.01
+    factorized = measured("continuous", seed, "variational", decoder="factorized")
+    assert factorized["off_support"] > result["off_support"]

@@ -57,13 +57,13 @@ def test_joint_models_capture_a_three_way_dependence(method, overrides):
     assert result["off_support"] <= 0.02
 
 
-@pytest.mark.parametrize("method, overrides", [("autoregressive", {}), ("variational", {"annealing": 0.0})])
-def test_joint_models_stay_on_the_matched_motor_curve(method, overrides):
-    # The variational head's default annealing, which random categorical joints need, leaves 36% of its draws off
-    # this binned curve at this budget (28% at 3000 steps) against 13% without it (README, "Random joints").
+@pytest.mark.parametrize("method", ["autoregressive", "variational"])
+def test_joint_models_stay_on_the_matched_motor_curve(method):
+    # Measured: 0.03% (autoregressive) and 0% (variational) of the draws off this binned curve. The variational
+    # head's factorised decoder (the paper's, `decoder="factorized"`) leaves 36% off it at this budget.
     independent = fidelity("matched_motors", "independent")
-    result = fidelity("matched_motors", method, **overrides)
-    assert result["off_support"] <= 0.15
+    result = fidelity("matched_motors", method)
+    assert result["off_support"] <= 0.05
     assert result["energy_distance"] <= independent["energy_distance"]
 
 

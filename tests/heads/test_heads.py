@@ -113,6 +113,26 @@ def test_variational_anneals_its_exact_objective_into_the_negative_log_likelihoo
             stochact.make_policy("variational", VECTOR, DISCRETE, **bad)
 
 
+def test_variational_decoder_is_autoregressive_for_continuous_actions_and_still_a_normalised_likelihood():
+    from stochact.heads.autoregressive import AutoregressiveHead
+    from stochact.heads.distributions import Factorized
+
+    decoder = lambda space, **kw: type(stochact.make_policy("variational", VECTOR, space, **kw, **SMALL).head.decoder)
+    assert decoder(DISCRETE) is Factorized  # the paper's decoder for categorical actions
+    assert decoder(CONTINUOUS) is AutoregressiveHead  # binned
+    assert decoder(CONTINUOUS, continuous="values") is AutoregressiveHead
+    assert decoder(CONTINUOUS, decoder="factorized") is Factorized
+    assert decoder(DISCRETE, decoder="autoregressive") is AutoregressiveHead
+    with pytest.raises(ValueError, match="decoder must be"):
+        decoder(DISCRETE, decoder="made")
+    latent = lambda **kw: stochact.make_policy("variational", VECTOR, CONTINUOUS, **kw, **SMALL).head.latent
+    assert (latent(), latent(bin_offsets=True), latent(continuous="values")) == ("categorical", "categorical", "gaussian")
+    space = spaces.MultiDiscrete([3, 2, 2])
+    policy = stochact.make_policy("variational", VECTOR, space, decoder="autoregressive", **SMALL)
+    every = np.array([[a, b, c] for a in range(3) for b in range(2) for c in range(2)])
+    assert np.exp(policy.log_prob(np.zeros((12, 3), np.float32), every)).sum() == pytest.approx(1.0, abs=1e-4)
+
+
 def test_unknown_method_and_option_are_named():
     with pytest.raises(ValueError, match="unknown method 'pixelcnn'.*autoregressive"):
         stochact.make_policy("pixelcnn", VECTOR, DISCRETE)

@@ -190,7 +190,8 @@ class Factorized(nn.Module):
             for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x)))
         )
 
-    def mixture_parameters(self, x: torch.Tensor) -> dict[int, torch.Tensor]:
+    def mixture_parameters(self, x: torch.Tensor, actions: torch.Tensor | None = None) -> dict[int, torch.Tensor]:
+        """Each continuous dimension's mixture at `x`; `actions` are not needed, no dimension depends on another."""
         return {i: p for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x))) if d.kind == "continuous"}
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:

@@ -4,7 +4,9 @@
                             uniform p(z)
     posterior  q(z | o, a)  an MLP on [features, action]
     decoder    p(a | o, z)  factorised over dimensions: within one z the dimensions are independent, and z carries
-                            the correlation between them (which mode the expert chose)
+                            the correlation between them (which mode the expert chose); or autoregressive over them
+                            (`decoder="autoregressive"`), for modes whose shape within one z is itself a dependence,
+                            such as a diagonal line of continuous actions
 
 For a categorical latent, training maximises the exact marginal likelihood, summed over its `latent_size` values (the
 decoder runs once per value), tempered over the first part of training (deterministic annealing, as for mixture
@@ -23,6 +25,7 @@ because each mode gets a whole number of the latent_size categories.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
@@ -31,6 +34,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from stochact.encoders import mlp
+from stochact.heads.autoregressive import AutoregressiveConfig, AutoregressiveHead
 from stochact.heads.base import Head
 from stochact.heads.distributions import Factorized, encode_actions, encoding_width, gumbel, normal, nucleus
 from stochact.heads.independent import IndependentConfig
@@ -44,8 +48,9 @@ LATENT_EMBEDDING = 32
 @dataclass
 class VariationalConfig(IndependentConfig):
     latent: Literal["auto", "categorical", "gaussian"] = "auto"
-    """Latent family. "auto": categorical (the paper's choice) for all-categorical actions, Gaussian when any dimension
-    is continuous (a categorical z cut a continuous family of actions into too few pieces to learn from)."""
+    """Latent family. "auto": categorical (the paper's choice) unless every dimension is continuous (a Box modelled as
+    values), where it is Gaussian: a categorical z cut a continuous family of actions into too few pieces for the
+    factorised decoder to learn from. Binned actions (with or without `bin_offsets`) keep the categorical z."""
     latent_size: int = 8
     """Categories of the categorical latent (at least the number of modes), or dimensions of the Gaussian one."""
     estimator: Literal["exact", "gumbel"] = "exact"
@@ -62,6 +67,13 @@ class VariationalConfig(IndependentConfig):
     it off."""
     annealing_start: float = 0.3
     """Temperature exponent t at the start of annealing."""
+    decoder: Literal["auto", "factorized", "autoregressive"] = "auto"
+    """p(a | o, z). "factorized" (the paper's): independent dimensions given z, so each latent value's share of the
+    actions is a box, and a thin diagonal mode needs many values to be covered without spilling off it.
+    "autoregressive": p(a_i | a_<i, o, z) (the autoregressive head's network with z at its input), which can follow
+    such a mode within one value. "auto": autoregressive when the environment's actions have a continuous dimension
+    (binned or not), factorized for categorical actions. On random continuous joints the factorized decoder left
+    3.7-7.7% of the draws off the support (README, "Random joints")."""
     prior: Literal["learned", "uniform"] = "learned"
     """p(z | o) from a network (a conditional VAE, Sohn et al. 2015), or the paper's fixed uniform / N(0, I) p(z)."""
     beta: float = 0.1
@@ -81,6 +93,8 @@ class VariationalConfig(IndependentConfig):
             raise ValueError(f"prior must be 'learned' or 'uniform', got {self.prior!r}")
         if self.latent not in ("auto", "categorical", "gaussian"):
             raise ValueError(f"latent must be 'auto', 'categorical' or 'gaussian', got {self.latent!r}")
+        if self.decoder not in ("auto", "factorized", "autoregressive"):
+            raise ValueError(f"decoder must be 'auto', 'factorized' or 'autoregressive', got {self.decoder!r}")
         if self.estimator not in ("exact", "gumbel"):
             raise ValueError(f"estimator must be 'exact' or 'gumbel', got {self.estimator!r}")
         if self.latent_size < 1:
@@ -107,7 +121,7 @@ class VariationalHead(Head):
         super().__init__(feature_dim, spec, config)
         self.config: VariationalConfig = config
         if config.latent == "auto":
-            self.latent = "categorical" if spec.all_categorical else "gaussian"
+            self.latent = "gaussian" if all(d.kind == "continuous" for d in spec.dims) else "categorical"
         else:
             self.latent = config.latent
         size = config.latent_size
@@ -121,7 +135,15 @@ class VariationalHead(Head):
             self.embedding = nn.Linear(size, LATENT_EMBEDDING, bias=False)
             nn.init.normal_(self.embedding.weight)
         embedded = LATENT_EMBEDDING if self.embedding is not None else size
-        self.decoder = Factorized(feature_dim + embedded, spec, config.hidden_sizes, config)
+        decoder = config.decoder
+        if decoder == "auto":
+            decoder = "autoregressive" if spec.from_continuous else "factorized"
+        self.decoder: Factorized | AutoregressiveHead
+        if decoder == "autoregressive":
+            shared = {f.name: getattr(config, f.name) for f in dataclasses.fields(IndependentConfig)}
+            self.decoder = AutoregressiveHead(feature_dim + embedded, spec, AutoregressiveConfig(**shared))
+        else:
+            self.decoder = Factorized(feature_dim + embedded, spec, config.hidden_sizes, config)
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
         self.decoder.initialize_from_data(actions)
@@ -191,7 +213,7 @@ class VariationalHead(Head):
         return expected - self._kl(posterior, self._prior(features))
 
     def mixture_parameters(self, features, actions, generator=None):
-        return self.decoder.mixture_parameters(self._decoder_input(features, self._prior_latent(features, generator)))
+        return self.decoder.mixture_parameters(self._decoder_input(features, self._prior_latent(features, generator)), actions)
 
     def sample(self, features, generator=None):
         return self.decoder.sample(self._decoder_input(features, self._prior_latent(features, generator)), generator)
