@@ -36,11 +36,10 @@ def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     problem, policy = trained(method, "continuous")
     result = problem.measure(policy)
     print(method, result)
-    # Measured at 2000 steps: energy distance 0.006 (diffusion), 0.005 (flow), a second draw of the truth 0.002;
-    # off-support 4.1% and 5.6% (diffusion with eta=0: 0.015 and 5.3%; both about 2% with low_noise_emphasis=3,
-    # which costs the arm tasks their modes).
+    # Measured at 2000 steps: energy distance 0.0055 (diffusion), 0.0061 (flow), a second draw of the truth 0.002;
+    # off-support 2.5% and 3.3% (with one noise draw per action instead of 4: 4.1% and 5.6%).
     assert result["energy_distance"] <= 0.02
-    assert result["off_support"] <= 0.08
+    assert result["off_support"] <= 0.045
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -130,3 +129,18 @@ def test_no_tractable_likelihood(method):
 def test_configs_reject_bad_values(config, options, message):
     with pytest.raises(ValueError, match=message):
         config(**options)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_each_action_is_noised_several_times_per_step(method):
+    head = stochact.make_policy(method, VECTOR, MIXED, noise_draws=3, **SMALL).head
+    seen = []
+    head.denoiser.register_forward_hook(lambda module, inputs, output: seen.append((inputs[0], inputs[1])))
+    features, actions = torch.randn(5, 16), torch.tensor([[2.0, 0.3, -0.5, 1.0]] * 5)
+    torch.manual_seed(0)
+    head.loss(features, actions, 0.5)
+    (rows, noisy), = seen
+    assert rows.shape == (15, 16) and torch.equal(rows[:5], rows[10:]), "one encoding, three noisings"
+    assert not torch.allclose(noisy[:5], noisy[5:10]), "each copy gets its own noise"
+    with pytest.raises(ValueError, match="noise_draws must be >= 1"):
+        stochact.make_policy(method, VECTOR, MIXED, noise_draws=0)

@@ -45,6 +45,12 @@ class DenoisingConfig(HeadConfig):
     FetchPickAndPlace, where p = 1 gives 60%, 88%, 92%, 47%, 98% and 67%. The price is on smooth continuous joints:
     on the random continuous joint of the tests, off-support rose from 1.4% to 5.3% (diffusion) and 2.3% to 5.6%
     (flow)."""
+    noise_draws: int = 4
+    """Noised copies of each training action per step, each at its own noise level and noise: the denoiser learns
+    from K (level, noise) pairs per action for one pass of the encoder, a quarter of the gradient noise at 4 for
+    little extra time (the denoiser is a small MLP). At 3000 steps, 4 instead of 1 raised diffusion on
+    FetchPickAndPlace from 57% to 81% and lowered the off-support share on the tests' random continuous joint from
+    4.1% to 2.5% (flow: 5.6% to 3.3%) (README, "Beyond the paper")."""
     lr_scale: float = 3.0
     """The optimiser starts at the training learning rate times this and decays it to 0 on a cosine over training
     (Diffusion Policy's schedule): the regression targets are noisy, so a large early step and a small late one beat
@@ -56,6 +62,8 @@ class DenoisingConfig(HeadConfig):
             raise ValueError(f"sampling_steps must be >= 1, got {self.sampling_steps}")
         if self.low_noise_emphasis < 1:
             raise ValueError(f"low_noise_emphasis must be >= 1 (1: uniform noise levels), got {self.low_noise_emphasis}")
+        if self.noise_draws < 1:
+            raise ValueError(f"noise_draws must be >= 1, got {self.noise_draws}")
         if self.lr_scale <= 0:
             raise ValueError(f"lr_scale must be > 0, got {self.lr_scale}")
         if self.time_embedding_size < 4 or self.time_embedding_size % 2:
@@ -145,6 +153,9 @@ class DenoisingHead(Head):
         return super().training_step(policy, observations, actions, optimizers, progress, max_grad_norm)
 
     def loss(self, features, actions, progress):
+        draws = self.config.noise_draws
+        if draws > 1:
+            features, actions = features.repeat(draws, 1), actions.repeat(draws, 1)
         noisy, t, target = self.noised(self.encode(actions))
         return F.mse_loss(self.denoiser(features, noisy, t), target), {}
 
