@@ -53,6 +53,19 @@ def test_the_arm_runs_from_pixels_of_the_chosen_size_and_the_car_is_untouched():
     assert plan(ReproduceConfig(tasks=("Reach",), methods=("independent",), seeds=1))[0].env_kwargs == {"obs_mode": "state"}
 
 
+def test_from_pixels_each_arm_task_takes_its_own_image_size_and_augmentation_unless_one_size_is_set():
+    tasks, methods = ("Reach", "PickPlace", "DriveStraight"), ("autoregressive",)
+    own = {c.task: c for c in plan(ReproduceConfig(tasks=tasks, methods=methods, seeds=1, arm_obs="image"))}
+    assert (own["Reach"].env_kwargs["image_size"], own["PickPlace"].env_kwargs["image_size"]) == (64, 150)
+    assert "random_shift" not in own["Reach"].policy_kwargs and own["PickPlace"].policy_kwargs["random_shift"] == 8
+    assert "random_shift" not in own["DriveStraight"].policy_kwargs
+    set_size = {c.task: c for c in plan(ReproduceConfig(tasks=tasks, methods=methods, seeds=1, arm_obs="image", arm_image_size=64))}
+    assert set_size["PickPlace"].env_kwargs["image_size"] == 64
+    assert set_size["PickPlace"].policy_kwargs["random_shift"] == 3  # the same share of the image side
+    state = plan(ReproduceConfig(tasks=("PickPlace",), methods=methods, seeds=1))[0]
+    assert "random_shift" not in state.policy_kwargs and state.env_kwargs == {"obs_mode": "state"}
+
+
 def test_the_joint_head_bins_the_cars_pwm_and_unsupported_cells_are_refused_before_any_runs():
     cells = plan(ReproduceConfig(tasks=("DriveStraight", "Reach"), methods=("joint", "independent"), seeds=1))
     kwargs = {(c.task, c.method): c.policy_kwargs for c in cells}

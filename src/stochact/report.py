@@ -74,10 +74,26 @@ def _num(value: float | None, digits: int = 2) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
-def _image_size(config: dict[str, Any]) -> str:
-    """" (64x64 px)" for a run from pixels; configs written before the image size was a setting had 64."""
-    size = config.get("arm_image_size", 64)
-    return f" ({size}x{size} px)" if config["arm_obs"] == "image" else ""
+def _image_size(results: dict[str, Any]) -> str:
+    """" (64x64 px)" for a run from pixels, per task where the sizes differ, with any random-shift augmentation."""
+    if results["config"]["arm_obs"] != "image":
+        return ""
+    sizes, shifts = {}, {}
+    for entry in results["cells"]:
+        cell = entry["cell"]
+        if cell["env_kwargs"].get("obs_mode") == "image":
+            sizes[cell["task"]] = cell["env_kwargs"].get("image_size", 64)
+            if cell["policy_kwargs"].get("random_shift"):
+                shifts[cell["task"]] = cell["policy_kwargs"]["random_shift"]
+    if not sizes:
+        return ""
+    text = ", ".join(f"{task} {size}x{size} px" for task, size in sizes.items())
+    if len(set(sizes.values())) == 1:
+        size = next(iter(sizes.values()))
+        text = f"{size}x{size} px"
+    if shifts:
+        text += "; random shift " + ", ".join(f"{task} {shift} px" for task, shift in shifts.items())
+    return f" ({text})"
 
 
 def _diagnostics_rows(task: str, methods: dict[str, dict[str, Any]]) -> list[str]:
@@ -99,7 +115,7 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, Any],
         "# stochact reproduction report",
         "",
         f"Configuration: {config['seeds']} seed(s) x {config['episodes']} evaluation episodes per (task, method), "
-        f"training steps {steps}, arm observations `{config['arm_obs']}`{_image_size(config)}{' (quick mode)' if config['quick'] else ''}. "
+        f"training steps {steps}, arm observations `{config['arm_obs']}`{_image_size(results)}{' (quick mode)' if config['quick'] else ''}. "
         f"This invocation took {results['seconds'] / 60:.1f} min (finished cells are reused); the cells' training and "
         f"evaluation add up to {sum(e['result']['seconds'] for e in results['cells']) / 60:.0f} process-minutes. Ours: success pooled over seeds with a 95% Wilson interval "
         "[low, high]; the paper ran 10 trials per method.",

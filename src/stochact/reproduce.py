@@ -9,8 +9,9 @@ training checkpoint (`cells/.../training/`, see `stochact.checkpoint`), one kill
 trained policy.
 
 The arm tasks run in `obs_mode="state"` by default (object poses instead of the camera image). `--arm-obs image`
-runs them from pixels, 64x64 by default (`--arm-image-size 150` is the paper's camera): about 30 minutes for the
-arm grid on two CPU cores (docs/results/image/).
+runs them from pixels, each task at its own image size (`TaskSetup.image_size`: 64x64 for Reach and PushPen, the
+paper's 150x150 with random-shift augmentation for PickPlace; `--arm-image-size` sets one size for all):
+docs/results/image/ has the run and its wall time on two CPU cores.
 """
 
 from __future__ import annotations
@@ -49,6 +50,11 @@ class TaskSetup:
     """Further overrides for one method, on top of `policy_kwargs`."""
     action_names: tuple[str, ...] = ()
     """Labels of the action dimensions in the histograms."""
+    image_size: int = 64
+    """Camera image side (px) of the arm runs from pixels (`arm_obs="image"`) unless `arm_image_size` sets one size
+    for every task."""
+    image_shift: float = 0.0
+    """Random-shift augmentation of the runs from pixels, as a share of the image side (0: none)."""
     steps: int = 3000
     """Adam steps (batch 64). The car gets 5000: with an all-zero observation on DriveStraight the head must hit the
     matched-motor curve to ~0.003 PWM, and 3000 steps left seeds at 58%. The arm keeps 3000: with 15 demonstrations
@@ -86,7 +92,7 @@ TASKS: dict[str, TaskSetup] = {
     "PickPlace": TaskSetup(
         "stochact/PickPlace-v0", 15, "success",
         {"independent": 0.20, "autoregressive": 1.0, "gan": 0.0, "variational": 1.0}, {"obs_mode": "state"},
-        action_names=ARM_ACTIONS,
+        action_names=ARM_ACTIONS, image_size=150, image_shift=8 / 150,
     ),
 }
 
@@ -108,9 +114,11 @@ class ReproduceConfig:
     workers: int = 0
     """Cells run in parallel processes; 0 = one per CPU core, 1 = in this process."""
     arm_obs: Literal["state", "image"] = "state"
-    arm_image_size: int = 64
-    """Camera image side (px) with `arm_obs="image"`. The paper's is 150; 64 runs the pixel grid in about half an
-    hour on two CPU cores and keeps the ordering of the methods (docs/results/image/README.md)."""
+    arm_image_size: int | None = None
+    """Camera image side (px) of every arm task with `arm_obs="image"`; None = each task's own
+    (`TaskSetup.image_size`): 64 for Reach and PushPen, which keeps the ordering of the methods at a third of the
+    paper's 150 px training cost, and 150 for PickPlace, whose hollow moves by 1 cm (1.9 px at 64) between
+    episodes (docs/results/image/README.md)."""
     fidelity: bool = True
     """Measure the joint distance to the demonstrator on visited states (skipped in quick mode)."""
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
@@ -135,7 +143,7 @@ class ReproduceConfig:
             raise ValueError(f"checkpoint_every must be >= 1 steps, got {self.checkpoint_every}")
         if self.arm_obs not in ("state", "image"):
             raise ValueError(f"arm_obs must be 'state' or 'image', got {self.arm_obs!r}")
-        if not 16 <= self.arm_image_size <= 640:
+        if self.arm_image_size is not None and not 16 <= self.arm_image_size <= 640:
             raise ValueError(f"arm_image_size must be in [16, 640] pixels, got {self.arm_image_size}")
         if self.quick:
             self.seeds, self.episodes, self.steps, self.fidelity = 1, min(self.episodes, 20), min(self.steps or 1000, 1000), False
@@ -176,17 +184,31 @@ class Cell:
         return {**dataclasses.asdict(self), "stochact_version": __version__}
 
 
+def from_pixels(config: ReproduceConfig, setup: TaskSetup) -> bool:
+    return config.arm_obs == "image" and "obs_mode" in setup.env_kwargs
+
+
+def image_size(config: ReproduceConfig, setup: TaskSetup) -> int:
+    return config.arm_image_size if config.arm_image_size is not None else setup.image_size
+
+
 def task_env_kwargs(config: ReproduceConfig, setup: TaskSetup) -> dict[str, Any]:
-    if config.arm_obs == "image" and "obs_mode" in setup.env_kwargs:
-        return {**setup.env_kwargs, "obs_mode": "image", "image_size": config.arm_image_size}
+    if from_pixels(config, setup):
+        return {**setup.env_kwargs, "obs_mode": "image", "image_size": image_size(config, setup)}
     return dict(setup.env_kwargs)
+
+
+def task_policy_kwargs(config: ReproduceConfig, setup: TaskSetup, method: str) -> dict[str, Any]:
+    kwargs = {**setup.policy_kwargs, **setup.method_policy_kwargs.get(method, {})}
+    shift = round(setup.image_shift * image_size(config, setup)) if from_pixels(config, setup) else 0
+    return {**kwargs, "random_shift": shift} if shift else kwargs
 
 
 def plan(config: ReproduceConfig) -> list[Cell]:
     return [
         Cell(
             task, method, seed, TASKS[task].env_id, task_env_kwargs(config, TASKS[task]),
-            {**TASKS[task].policy_kwargs, **TASKS[task].method_policy_kwargs.get(method, {})},
+            task_policy_kwargs(config, TASKS[task], method),
             TASKS[task].demos, config.steps or TASKS[task].steps, config.episodes, config.fidelity,
         )
         for task in config.tasks
@@ -392,7 +414,10 @@ def register(app) -> None:
         out: Path = typer.Option(Path("runs/reproduce"), help="Report folder (resumes finished cells)."),
         workers: int = typer.Option(0, min=0, help="Parallel processes; 0 = one per CPU core."),
         arm_obs: str = typer.Option("state", help="Arm observations: state (object poses) or image (camera)."),
-        arm_image_size: int = typer.Option(64, help="Camera image side in pixels with --arm-obs image (the paper's: 150)."),
+        arm_image_size: int | None = typer.Option(
+            None, help="Camera image side in pixels of every arm task with --arm-obs image (default: each task's own, "
+            "64 for Reach and PushPen, 150 for PickPlace; the paper's: 150)."
+        ),
     ) -> None:
         """Reproduce the paper's tables: collect, train every method with every seed, evaluate, report."""
         from stochact.cli import _one_line_errors
