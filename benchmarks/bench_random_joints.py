@@ -2,6 +2,7 @@
 
     python benchmarks/bench_random_joints.py                  # 20 + 20 problems, the default methods
     python benchmarks/bench_random_joints.py --kind continuous --problems 5 --methods autoregressive
+    python benchmarks/bench_random_joints.py --kind continuous --policy-kwargs '{"bin_offsets": true}'
 
 Categorical: `random_categorical_joint` over MultiDiscrete([3, 3, 3, 2]), 3 one-hot observations with 1-4 modes each,
 3000 samples, 3000 steps at batch 128; the figure is the worst observation's total variation (bar: <= 0.08) and the
@@ -44,7 +45,7 @@ def make_problem(kind: str, index: int):
     return random_continuous_joint(seed=index, action_dim=2 + index % 2)
 
 
-def run(kind: str, index: int, method: str, steps: int) -> dict:
+def run(kind: str, index: int, method: str, steps: int, policy_kwargs: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
@@ -53,9 +54,11 @@ def run(kind: str, index: int, method: str, steps: int) -> dict:
 
     problem = make_problem(kind, index)
     start = time.perf_counter()
-    policy = stochact.make_policy(method, problem.observation_space, problem.action_space, seed=0)
+    policy = stochact.make_policy(method, problem.observation_space, problem.action_space, seed=0, **policy_kwargs)
     stochact.train(policy, problem.demonstrations, steps=steps, batch_size=128, seed=0, progress=False)
     record = {"problem": problem.name, "method": method, "train_s": round(time.perf_counter() - start, 1)}
+    if policy_kwargs:
+        record["policy_kwargs"] = policy_kwargs
     record |= {k: round(v, 4) for k, v in problem.measure(policy, samples_per_probe=2000).items()}
     if kind == "categorical":
         record["independent_truth_off_support_max"] = round(
@@ -96,12 +99,13 @@ def main() -> None:
     parser.add_argument("--methods", default=None, help="Comma-separated; default depends on the kind.")
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--policy-kwargs", type=json.loads, default={}, help="JSON overrides for make_policy.")
     args = parser.parse_args()
     kinds = ("categorical", "continuous") if args.kind == "both" else (args.kind,)
     for kind in kinds:
         methods = args.methods.split(",") if args.methods else (
             CATEGORICAL_METHODS if kind == "categorical" else CONTINUOUS_METHODS)
-        jobs = [(kind, i, m, args.steps) for i in range(args.first, args.first + args.problems) for m in methods]
+        jobs = [(kind, i, m, args.steps, args.policy_kwargs) for i in range(args.first, args.first + args.problems) for m in methods]
         records = []
         with ProcessPoolExecutor(args.workers) as pool:
             for future in as_completed([pool.submit(run, *job) for job in jobs]):
