@@ -36,8 +36,8 @@ def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     problem, policy = trained(method, "continuous")
     result = problem.measure(policy)
     print(method, result)
-    # Measured at 2000 steps: energy distance 0.0055 (diffusion), 0.0061 (flow), a second draw of the truth 0.002;
-    # off-support 2.5% and 3.3% (with one noise draw per action instead of 4: 4.1% and 5.6%).
+    # Measured at 2000 steps: energy distance 0.0055 (diffusion), 0.0055 (flow), a second draw of the truth 0.002;
+    # off-support 2.5% (4 noise draws per action) and 2.0% (8); with one draw 4.1% and 5.6%.
     assert result["energy_distance"] <= 0.02
     assert result["off_support"] <= 0.045
 

@@ -16,7 +16,12 @@ from stochact.heads.denoising import DenoisingConfig, DenoisingHead, Predict
 
 @dataclass
 class FlowConfig(DenoisingConfig):
-    """Flow matching's options are the shared denoising ones."""
+    """Flow matching's options are the shared denoising ones, with more noise draws."""
+
+    noise_draws: int = 8
+    """As `DenoisingConfig.noise_draws`, 8 by measurement: against 4, flow kept its success on our tasks and Fetch
+    and recovered LineFollow (93% to 96% of laps), and off-support on the tests' random continuous joint fell from
+    3.3% to 2.0% (README, "Beyond the paper")."""
 
 
 class FlowHead(DenoisingHead):
