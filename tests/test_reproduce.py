@@ -130,3 +130,16 @@ def test_a_cell_with_action_chunks_trains_on_its_episodes_chunks(tmp_path):
     record = run_cell(tmp_path, cell, ensure_dataset(tmp_path, cell))
     assert record["episodes"] == 2
     assert load_policy(cell_dir(tmp_path, cell) / "policy").chunk_size == 3
+
+
+def test_the_report_states_each_tasks_image_size_and_shift():
+    from stochact.report import _image_size
+
+    def results(arm_obs, *cells):
+        entries = [{"cell": {"task": t, "env_kwargs": {"obs_mode": arm_obs, "image_size": s}, "policy_kwargs": k}} for t, s, k in cells]
+        return {"config": {"arm_obs": arm_obs}, "cells": entries}
+
+    mixed = results("image", ("Reach", 64, {}), ("PickPlace", 150, {"random_shift": 8}))
+    assert _image_size(mixed) == " (Reach 64x64 px, PickPlace 150x150 px; random shift PickPlace 8 px)"
+    assert _image_size(results("image", ("Reach", 64, {}), ("PushPen", 64, {}))) == " (64x64 px)"
+    assert _image_size(results("state", ("Reach", 64, {}))) == ""

@@ -87,10 +87,11 @@ def _image_size(results: dict[str, Any]) -> str:
                 shifts[cell["task"]] = cell["policy_kwargs"]["random_shift"]
     if not sizes:
         return ""
-    text = ", ".join(f"{task} {size}x{size} px" for task, size in sizes.items())
     if len(set(sizes.values())) == 1:
         size = next(iter(sizes.values()))
         text = f"{size}x{size} px"
+    else:
+        text = ", ".join(f"{task} {size}x{size} px" for task, size in sizes.items())
     if shifts:
         text += "; random shift " + ", ".join(f"{task} {shift} px" for task, shift in shifts.items())
     return f" ({text})"
