@@ -9,6 +9,11 @@ Samplers, per task:
                 marginals in the current state, sampled independently (what a per-dimension head does).
   DriveStraight also runs both samplers "blind" (no correction from the true pose), since a policy
   that sees eight zero bits cannot correct: that is the pair a learned policy actually imitates.
+  LineFollow also runs "bits-only joint": `joint` while the bar sees tape (there the demonstrator's draw
+  depends on the bits and its style alone), and while it sees none a draw from what 10 demonstrations
+  (the reproduction's count) did with the bar dark. The demonstrator steers back by the true pose,
+  which a policy reading the bits cannot: this is a perfect model of p(action | bits), the most a
+  Markov policy on this observation can learn.
 The paper reports independent 60% vs joint 90% on DriveStraight; 90 s vs 70 s on LineFollow.
 """
 
@@ -34,6 +39,26 @@ SAMPLERS: dict[str, Sampler] = {
     "joint": lambda expert: expert.sample(1)[0],
     "independent": lambda expert: (lambda d: np.array([d[0, 0], d[1, 1]], np.float32))(expert.sample(2)),
 }
+
+
+def bits_only_joint(env: gymnasium.Env, demos: int = 10, seed: int = 0) -> Sampler:
+    """`joint` where the bar sees tape, else a draw from the demonstrations' dark-bar actions."""
+    expert = make_expert(env, seed=seed)
+    dark = []
+    for episode in range(demos):
+        env.reset(seed=1000 + episode)
+        expert.reset()
+        while True:
+            action = expert.act()
+            if not env.unwrapped.bits.any():
+                dark.append(action)
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                break
+    if not dark:
+        raise RuntimeError(f"no dark-bar step in {demos} demonstrations: nothing to draw from")
+    pool, rng = np.stack(dark), np.random.default_rng(seed)
+    return lambda expert: pool[rng.integers(len(pool))] if not expert.env.bits.any() else expert.sample(1)[0]
 
 
 def step_time(env_id: str, steps: int = 5000) -> float:
@@ -87,8 +112,11 @@ def main() -> None:
         experts = {"": make_expert(env, seed=0)}
         if env_id == "stochact/DriveStraight-v0":
             experts["blind "] = DriveStraightExpert(env, seed=0, style=DriveStraightStyle(heading_gain=0.0, lateral_gain=0.0))
+        samplers = dict(SAMPLERS)
+        if env_id == "stochact/LineFollow-v0":
+            samplers["bits-only joint"] = bits_only_joint(env)
         for prefix, expert in experts.items():
-            for name, sampler in SAMPLERS.items():
+            for name, sampler in samplers.items():
                 if prefix and name == "demonstrator":
                     continue
                 start = time.perf_counter()

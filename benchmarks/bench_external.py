@@ -60,7 +60,7 @@ def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episod
     )
     fidelity = result.fidelity
     return {
-        "task": task, "method": method, "seed": seed, "policy_kwargs": kwargs, "successes": result.successes, "episodes": episodes,
+        "task": task, "method": method, "seed": seed, "steps": steps, "policy_kwargs": kwargs, "successes": result.successes, "episodes": episodes,
         "success_rate": result.success_rate, "failures": result.failures, "train_s": round(train_s, 1),
         "energy_distance": None if fidelity is None else round(fidelity.mean, 4),
         "energy_distance_floor": None if fidelity is None else round(fidelity.floor, 4),
@@ -110,7 +110,7 @@ def main() -> None:
                 emit(cells[-1])
     for task in args.tasks.split(","):
         for method in args.methods.split(","):
-            mine = [c for c in cells if c["task"] == task and c["method"] == method]
+            mine = sorted((c for c in cells if c["task"] == task and c["method"] == method), key=lambda c: c["seed"])
             wins, total = sum(c["successes"] for c in mine), sum(c["episodes"] for c in mine)
             low, high = wilson_interval(wins, total)
             emit({"task": task, "method": method, "success": round(wins / total, 3), "ci95": [round(low, 3), round(high, 3)],

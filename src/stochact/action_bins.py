@@ -85,6 +85,9 @@ class ActionBins(nn.Module):
             edges[row] = np.linspace(low, high, self.num_bins + 1) if np.isfinite([low, high]).all() else np.nan
         self.register_buffer("edges", torch.as_tensor(edges))
         self.register_buffer("values", torch.as_tensor((edges[:, 1:] + edges[:, :-1]) / 2))
+        self.exact: bool | None = None
+        """After `fit`: whether every binned dimension got one bin per demonstrated value (keyboard, buttons,
+        scripted controllers), so that the head's actions are categories in all but name; None before."""
 
     @property
     def active(self) -> bool:
@@ -92,9 +95,11 @@ class ActionBins(nn.Module):
 
     def fit(self, actions: torch.Tensor) -> None:
         """Bin edges and representatives from the demonstrations' model-layout actions (N, D)."""
+        self.exact = bool(self.binned)
         for row, i in enumerate(self.binned):
             column = actions[:, i].double().cpu().numpy()
-            edges, values = _fit_dimension(column, self.num_bins, self.config.bin_edges, self.spec.dims[i])
+            edges, values, exact = _fit_dimension(column, self.num_bins, self.config.bin_edges, self.spec.dims[i])
+            self.exact &= exact
             self.edges[row] = torch.as_tensor(edges, dtype=self.edges.dtype)
             self.values[row] = torch.as_tensor(values, dtype=self.values.dtype)
 
@@ -141,8 +146,9 @@ class ActionBins(nn.Module):
         return (self.edges[row, index + 1] - self.edges[row, index]).clamp_min(1e-6)
 
 
-def _fit_dimension(column: np.ndarray, num_bins: int, method: str, dim) -> tuple[np.ndarray, np.ndarray]:
-    """(edges (num_bins + 1,), representatives (num_bins,)) for one dimension's demonstrated values."""
+def _fit_dimension(column: np.ndarray, num_bins: int, method: str, dim) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(edges (num_bins + 1,), representatives (num_bins,), whether each value has a bin of its own) for one
+    dimension's demonstrated values."""
     distinct = np.unique(column)
     if len(distinct) <= num_bins:
         # One bin per value, split at the midpoints; unused bins are empty, at the top (never decoded in practice:
@@ -150,7 +156,7 @@ def _fit_dimension(column: np.ndarray, num_bins: int, method: str, dim) -> tuple
         edges = np.concatenate([[distinct[0]], (distinct[1:] + distinct[:-1]) / 2, [distinct[-1]]])
         edges = np.concatenate([edges, np.full(num_bins + 1 - len(edges), distinct[-1])])
         values = np.concatenate([distinct, np.full(num_bins - len(distinct), distinct[-1])])
-        return edges, values
+        return edges, values, True
     if method == "uniform" and np.isfinite([dim.low, dim.high]).all():
         edges = np.linspace(dim.low, dim.high, num_bins + 1)
     elif method == "uniform":
@@ -161,4 +167,4 @@ def _fit_dimension(column: np.ndarray, num_bins: int, method: str, dim) -> tuple
     values = (edges[1:] + edges[:-1]) / 2
     for k in np.unique(index):
         values[k] = np.median(column[index == k])
-    return edges, values
+    return edges, values, False

@@ -141,6 +141,9 @@ class Policy(nn.Module):
         self.action_mean.copy_(torch.where(continuous, mean, torch.zeros_like(mean)))
         self.action_std.copy_(torch.where(continuous, std, torch.ones_like(std)))
         if not self.fitted:
+            if self.action_bins.active:
+                self.head.adapt_to_bins(bool(self.action_bins.exact))
+                self.head_config = self.head.config
             with torch.no_grad():
                 self.head.initialize_from_data((head_actions - self.action_mean) / self.action_std)
             self.fitted.fill_(True)
@@ -340,14 +343,15 @@ def load_policy(directory: str | os.PathLike, device: str | torch.device | None 
         if not path.is_file():
             raise FileNotFoundError(f"not a stochact checkpoint: {path} is missing")
     config = _read_config(config_path)
-    with torch.device("meta"):
-        expected = _policy_from_config(config, config_path).state_dict()
-    total = sum(t.numel() for t in expected.values())
-    if total > MAX_ELEMENTS:
-        raise ValueError(f"{config_path} describes {total:,} parameters, more than the {MAX_ELEMENTS:,} a checkpoint may hold")
     try:
         with safetensors.safe_open(weights_path, framework="pt") as weights:  # reads the header only
             shapes = {name: tuple(weights.get_slice(name).get_shape()) for name in weights.keys()}
+            config = _with_settled_decoder(config, shapes)
+            with torch.device("meta"):
+                expected = _policy_from_config(config, config_path).state_dict()
+            total = sum(t.numel() for t in expected.values())
+            if total > MAX_ELEMENTS:
+                raise ValueError(f"{config_path} describes {total:,} parameters, more than the {MAX_ELEMENTS:,} a checkpoint may hold")
             _check_weights_fit(shapes, expected, weights_path, config["method"])
             tensors = {name: weights.get_tensor(name) for name in shapes}
     except safetensors.SafetensorError as error:
@@ -395,6 +399,18 @@ def _policy_from_config(config: dict[str, Any], path: Path) -> Policy:
         _build_config(ActionConfig, config.get("action_config", {}), "action"),
         _build_config(ChunkConfig, config.get("chunk_config", {}), "chunk"),
     )
+
+
+def _with_settled_decoder(config: dict[str, Any], shapes: dict[str, tuple[int, ...]]) -> dict[str, Any]:
+    """A variational policy saved with `decoder="auto"` and no factorised candidate among its weights has settled its
+    decoder (policies saved before the choice was made at the first fit); its weights say which one it is."""
+    head_config = config.get("head_config")
+    if config.get("method") != "variational" or not isinstance(head_config, dict) or head_config.get("decoder") != "auto":
+        return config
+    if any(name.startswith("head._factorized_candidate.") for name in shapes):
+        return config
+    decoder = "factorized" if any(name.startswith("head.decoder.net.") for name in shapes) else "autoregressive"
+    return {**config, "head_config": {**head_config, "decoder": decoder}}
 
 
 def _with_cnn(encoder_config: Any) -> Any:

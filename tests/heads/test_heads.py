@@ -1,5 +1,8 @@
 """One suite over every registered method: build, train a little, sample, save, load."""
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -131,6 +134,36 @@ def test_variational_decoder_is_autoregressive_for_continuous_actions_and_still_
     policy = stochact.make_policy("variational", VECTOR, space, decoder="autoregressive", **SMALL)
     every = np.array([[a, b, c] for a in range(3) for b in range(2) for c in range(2)])
     assert np.exp(policy.log_prob(np.zeros((12, 3), np.float32), every)).sum() == pytest.approx(1.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("keyboard", [True, False], ids=["keyboard_values", "smooth_values"])
+def test_variational_decoder_for_binned_actions_is_settled_by_the_demonstrations(keyboard, tmp_path):
+    from stochact.heads.autoregressive import AutoregressiveHead
+    from stochact.heads.distributions import Factorized
+
+    rng = np.random.default_rng(0)
+    observations = random_batch(VECTOR, 200, rng)
+    actions = rng.choice([0.0, 0.3, 1.0], size=(200, 2)) if keyboard else rng.uniform(0.0, 1.0, size=(200, 2))
+    policy = stochact.make_policy("variational", VECTOR, CONTINUOUS, **SMALL)
+    assert policy.head_config.decoder == "auto"
+    stochact.train(policy, stochact.Demonstrations(observations, actions.astype(np.float32)), steps=3, batch_size=16, seed=0, progress=False)
+    expected = Factorized if keyboard else AutoregressiveHead
+    assert type(policy.head.decoder) is expected
+    assert policy.head_config.decoder == ("factorized" if keyboard else "autoregressive")
+    assert not any(name.startswith("_factorized_candidate") for name in policy.state_dict())
+    saved = policy.save(tmp_path / "policy")
+    # A checkpoint saved before the decoder was settled at the first fit says "auto"; its weights say which it is.
+    unsettled = tmp_path / "unsettled"
+    shutil.copytree(saved, unsettled)
+    config = json.loads((unsettled / "policy.json").read_text())
+    config["head_config"]["decoder"] = "auto"
+    (unsettled / "policy.json").write_text(json.dumps(config))
+    probe = observations[:5]
+    for loaded in (stochact.load_policy(saved), stochact.load_policy(unsettled)):
+        assert type(loaded.head.decoder) is expected
+        assert np.allclose(loaded.log_prob(probe, actions[:5].astype(np.float32)), policy.log_prob(probe, actions[:5].astype(np.float32)), atol=1e-5)
+    if keyboard:
+        assert set(np.unique(loaded.sample(random_batch(VECTOR, 64, rng)))) <= {0.0, np.float32(0.3), 1.0}
 
 
 def test_unknown_method_and_option_are_named():

@@ -53,6 +53,12 @@ class Head(nn.Module, abc.ABC):
     def check_supported(cls, spec: ActionSpec) -> None:
         """Raise ValueError if this head cannot model `spec` (override where a head is restricted)."""
 
+    def adapt_to_bins(self, exact: bool) -> None:
+        """Called once, at the first fit and before `initialize_from_data`, where continuous dimensions reach the head
+        binned: `exact` says that every one of them took at most one value per bin (keyboard-like demonstrations).
+        A head whose architecture depends on that settles it here and records the choice in `self.config`, which the
+        policy then saves; by default nothing depends on it."""
+
     def initialize_from_data(self, actions: torch.Tensor) -> None:
         """Data-dependent initialisation from the standardised head-layout demonstrations (B, D), once, before
         training; by default none."""

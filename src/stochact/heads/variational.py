@@ -71,9 +71,12 @@ class VariationalConfig(IndependentConfig):
     """p(a | o, z). "factorized" (the paper's): independent dimensions given z, so each latent value's share of the
     actions is a box, and a thin diagonal mode needs many values to be covered without spilling off it.
     "autoregressive": p(a_i | a_<i, o, z) (the autoregressive head's network with z at its input), which can follow
-    such a mode within one value. "auto": autoregressive when the environment's actions have a continuous dimension
-    (binned or not), factorized for categorical actions. On random continuous joints the factorized decoder left
-    3.7-7.7% of the draws off the support (README, "Random joints")."""
+    such a mode within one value. "auto": factorized for categorical actions, and for continuous ones whose binned
+    demonstrations took one value per bin (keyboard-like: the bins are categories in all but name; settled at the
+    first fit and saved as the choice made); autoregressive for smooth continuous actions, binned or not. On random
+    continuous joints the factorized decoder left 3.7-7.7% of the draws off the support; on keyboard-valued
+    FetchPickAndPlace it trains in half the autoregressive one's time at the same success (README, "Random joints",
+    "Variational defaults")."""
     prior: Literal["learned", "uniform"] = "learned"
     """p(z | o) from a network (a conditional VAE, Sohn et al. 2015), or the paper's fixed uniform / N(0, I) p(z)."""
     beta: float = 0.1
@@ -135,15 +138,31 @@ class VariationalHead(Head):
             self.embedding = nn.Linear(size, LATENT_EMBEDDING, bias=False)
             nn.init.normal_(self.embedding.weight)
         embedded = LATENT_EMBEDDING if self.embedding is not None else size
+        decoder_input = feature_dim + embedded
         decoder = config.decoder
         if decoder == "auto":
             decoder = "autoregressive" if spec.from_continuous else "factorized"
-        self.decoder: Factorized | AutoregressiveHead
+        self.decoder = self._make_decoder(decoder, decoder_input)
+        # Every dimension categorical but some of them bins: whether those bins are categories in all but name (one
+        # demonstrated value each) is known only at the first fit, so the factorised decoder waits beside the
+        # autoregressive one until then (built last, so the other modules' initial weights do not depend on it).
+        self._factorized_candidate: Factorized | None = None
+        if config.decoder == "auto" and spec.from_continuous and all(d.kind == "categorical" for d in spec.dims):
+            self._factorized_candidate = self._make_decoder("factorized", decoder_input)
+
+    def _make_decoder(self, decoder: str, input_size: int) -> Factorized | AutoregressiveHead:
         if decoder == "autoregressive":
-            shared = {f.name: getattr(config, f.name) for f in dataclasses.fields(IndependentConfig)}
-            self.decoder = AutoregressiveHead(feature_dim + embedded, spec, AutoregressiveConfig(**shared))
-        else:
-            self.decoder = Factorized(feature_dim + embedded, spec, config.hidden_sizes, config)
+            shared = {f.name: getattr(self.config, f.name) for f in dataclasses.fields(IndependentConfig)}
+            return AutoregressiveHead(input_size, self.spec, AutoregressiveConfig(**shared))
+        return Factorized(input_size, self.spec, self.config.hidden_sizes, self.config)
+
+    def adapt_to_bins(self, exact: bool) -> None:
+        if self._factorized_candidate is None:
+            return
+        if exact:
+            self.decoder = self._factorized_candidate
+        self._factorized_candidate = None
+        self.config = dataclasses.replace(self.config, decoder="factorized" if exact else "autoregressive")
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
         self.decoder.initialize_from_data(actions)
