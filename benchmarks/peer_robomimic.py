@@ -311,8 +311,9 @@ bench_external.py's 50, the same for every seed) for the same number of gradient
 on the same 50 episode seeds per training seed with the same success judgement. Success is pooled over the seeds
 run, with its 95% Wilson interval. stochact's rows are the committed reproduction (docs/results/results.json) and
 Fetch benchmark with Fetch's full observation, velocities included, as robomimic saw it
-(docs/results/fetch_external_velocities.jsonl; training times there are from runs with 2 workers on 2 shared cores);
-robomimic's were trained with 1 worker on the same 2 shared cores, so their times are inflated by the load too.
+(docs/results/fetch_external_velocities.jsonl; training times there are from runs with 2 workers on 2 shared cores;
+the reproduction's with 2 workers on 2 otherwise idle cores); robomimic's were trained with 1 worker on 2 shared
+cores, so their times are inflated by the load.
 Batch-1 latency is the median time of one action on demonstration observations, one thread, measured here for
 both (stochact's on its untrained heads of the same architecture). On the arm tasks (MultiDiscrete actions)
 robomimic is given each index as a continuous value scaled to [-1, 1], rounded to the nearest index at execution.
