@@ -147,7 +147,7 @@ class VariationalHead(Head):
         # demonstrated value each) is known only at the first fit, so the factorised decoder waits beside the
         # autoregressive one until then (built last, so the other modules' initial weights do not depend on it).
         self._factorized_candidate: Factorized | None = None
-        if config.decoder == "auto" and spec.from_continuous and all(d.kind == "categorical" for d in spec.dims):
+        if config.decoder == "auto" and spec.from_continuous and spec.all_categorical:
             self._factorized_candidate = self._make_decoder("factorized", decoder_input)
 
     def _make_decoder(self, decoder: str, input_size: int) -> Factorized | AutoregressiveHead:
