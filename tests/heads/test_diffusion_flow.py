@@ -36,8 +36,9 @@ def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     problem, policy = trained(method, "continuous")
     result = problem.measure(policy)
     print(method, result)
-    # Measured at 2000 steps: energy distance 0.0055 (diffusion), 0.0055 (flow), a second draw of the truth 0.002;
-    # off-support 2.5% (4 noise draws per action) and 2.0% (8); with one draw 4.1% and 5.6%.
+    # Measured at 2000 steps: energy distance 0.0033 (diffusion, 20 sampling steps), 0.0055 (flow, 10), a second draw
+    # of the truth 0.002; off-support 0.9% and 2.0% (diffusion with 10 steps: 2.5%; with one noise draw per action
+    # 4.1%, flow 5.6%).
     assert result["energy_distance"] <= 0.02
     assert result["off_support"] <= 0.045
 
@@ -144,3 +145,15 @@ def test_each_action_is_noised_several_times_per_step(method):
     assert not torch.allclose(noisy[:5], noisy[5:10]), "each copy gets its own noise"
     with pytest.raises(ValueError, match="noise_draws must be >= 1"):
         stochact.make_policy(method, VECTOR, MIXED, noise_draws=0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_fewer_sampling_steps_leave_more_samples_off_a_thin_support(method):
+    # The same weights: the number of steps only changes how closely sampling follows the learned dynamics.
+    # Measured: 3 steps leave 14% (diffusion) and 15% (flow) off the support, the defaults 0.9% and 2.0%.
+    problem, policy = trained(method, "continuous")
+    coarse = stochact.make_policy(method, problem.observation_space, problem.action_space, sampling_steps=3)
+    coarse.load_state_dict(policy.state_dict())
+    coarse_result, result = problem.measure(coarse), problem.measure(policy)
+    print(method, coarse_result, result)
+    assert coarse_result["off_support"] > result["off_support"] + 0.02

@@ -29,6 +29,11 @@ UNFITTED_RANGE = 3.0
 
 @dataclass
 class DiffusionConfig(DenoisingConfig):
+    sampling_steps: int = 20
+    """As `DenoisingConfig.sampling_steps`, 20 by measurement: on the 12 random continuous joints of
+    `benchmarks/bench_random_joints.py`, 10 DDIM steps left 1-5% of the samples off thin supports (4 problems over
+    3%), 20 left 0.4-2.0% on every one; on our tasks success stayed within the intervals and on FetchPush it rose from
+    23% to 40% (README, "Beyond the paper"). Batch-1 latency on one CPU thread: 1.8 ms (1.1 ms at 10)."""
     train_timesteps: int = 100
     """Discrete noise levels of DDPM training (Diffusion Policy uses 100); DDIM samples a subset of them."""
     eta: float = 1.0

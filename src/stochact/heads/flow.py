@@ -16,7 +16,12 @@ from stochact.heads.denoising import DenoisingConfig, DenoisingHead, Predict
 
 @dataclass
 class FlowConfig(DenoisingConfig):
-    """Flow matching's options are the shared denoising ones, with more noise draws."""
+    """Flow matching's options are the shared denoising ones, with more noise draws.
+
+    `sampling_steps` stays at 10 Euler steps. 20 halve the share of samples off thin supports on random continuous
+    joints (1-5% to 0.6-2.4%), but on our tasks and Fetch success moved down within the intervals (FetchPush 56% to
+    49%, LineFollow 96% to 95%; README, "Beyond the paper"): a user whose actions lie on thin supports should ask
+    for 20."""
 
     noise_draws: int = 8
     """As `DenoisingConfig.noise_draws`, 8 by measurement: against 4, flow kept its success on our tasks and Fetch
