@@ -125,6 +125,8 @@ def test_no_tractable_likelihood(method):
         (FlowConfig, {"lr_scale": 0.0}, "lr_scale"),
         (DiffusionConfig, {"sampling_steps": 50, "train_timesteps": 20}, "train_timesteps"),
         (DiffusionConfig, {"eta": 1.5}, "eta must be in"),
+        (FlowConfig, {"solver": "rk4"}, "solver must be"),
+        (FlowConfig, {"solver": "midpoint", "sampling_steps": 5}, "must be even"),
     ],
 )
 def test_configs_reject_bad_values(config, options, message):
@@ -157,3 +159,15 @@ def test_fewer_sampling_steps_leave_more_samples_off_a_thin_support(method):
     coarse_result, result = problem.measure(coarse), problem.measure(policy)
     print(method, coarse_result, result)
     assert coarse_result["off_support"] > result["off_support"] + 0.02
+
+
+def test_the_midpoint_solver_is_second_order():
+    # dx/dt = -x from x = 1 ends at exp(-1); with 10 velocity evaluations Euler is off by 0.019 and the midpoint
+    # rule (5 steps) by 0.003.
+    errors = {}
+    for solver in ("euler", "midpoint"):
+        head = stochact.make_policy("flow", VECTOR, spaces.Box(-1.0, 1.0, (1,), np.float32), solver=solver).head
+        assert len(head.sampling_times) == 10 and torch.all(torch.diff(head.sampling_times) > 0)
+        end = head.integrate(lambda i, x: -x, torch.ones(1, 1), generator=None)
+        errors[solver] = abs(end.item() - np.exp(-1))
+    assert errors["midpoint"] < errors["euler"] / 5

@@ -1,13 +1,15 @@
 """Conditional flow matching with a rectified (straight) path (Lipman et al., 2023; Liu et al., 2023).
 
 x_t = (1 - t) x_0 + t x_1 runs from a N(0, I) draw x_0 at t = 0 to an encoded demonstration x_1 at t = 1; the
-denoiser regresses the path's velocity x_1 - x_0 (at times weighted towards t = 1, see `low_noise_emphasis`), and sampling integrates it with `sampling_steps`
-Euler steps. The encoding of categorical dimensions (+-1 one-hots, decoded by argmax) is `stochact.heads.denoising`'s.
+denoiser regresses the path's velocity x_1 - x_0 (at times weighted towards t = 1, see `low_noise_emphasis`), and
+sampling integrates it with `sampling_steps` evaluations of it (Euler steps, or midpoint steps: `solver`). The
+encoding of categorical dimensions (+-1 one-hots, decoded by argmax) is `stochact.heads.denoising`'s.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -18,22 +20,39 @@ from stochact.heads.denoising import DenoisingConfig, DenoisingHead, Predict
 class FlowConfig(DenoisingConfig):
     """Flow matching's options are the shared denoising ones, with more noise draws.
 
-    `sampling_steps` stays at 10 Euler steps. 20 halve the share of samples off thin supports on random continuous
-    joints (1-5% to 0.6-2.4%), but on our tasks and Fetch success moved down within the intervals (FetchPush 56% to
-    49%, LineFollow 96% to 95%; README, "Beyond the paper"): a user whose actions lie on thin supports should ask
-    for 20."""
+    `sampling_steps` stays at 10 Euler steps. Integrating more exactly (20 Euler steps, or the midpoint solver at 10
+    evaluations) halves the share of samples off thin supports on random continuous joints (1-5% to 0.6-2.5%), but
+    on the car success moved down (LineFollow 96% to 95% and 94%, DriveStraight 100% to 99% and 97%; README, "Beyond
+    the paper"): a user whose actions lie on thin supports should ask for `solver="midpoint"`."""
 
     noise_draws: int = 8
     """As `DenoisingConfig.noise_draws`, 8 by measurement: against 4, flow kept its success on our tasks and Fetch
     and recovered LineFollow (93% to 96% of laps), and off-support on the tests' random continuous joint fell from
     3.3% to 2.0% (README, "Beyond the paper")."""
+    solver: Literal["euler", "midpoint"] = "euler"
+    """How the velocity is integrated from t = 0 to 1 with `sampling_steps` network evaluations: "euler" takes that
+    many steps; "midpoint" (second-order Runge-Kutta) takes half as many, each evaluating the velocity at its start
+    and then at its middle, and needs an even `sampling_steps`. At 10 evaluations it left 0.7-2.5% of the samples off
+    the supports of 12 random continuous joints (Euler: 1.1-4.7%), as Euler does with 20, at Euler's cost."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.solver not in ("euler", "midpoint"):
+            raise ValueError(f"solver must be 'euler' or 'midpoint', got {self.solver!r}")
+        if self.solver == "midpoint" and self.sampling_steps % 2:
+            raise ValueError(
+                f"the midpoint solver evaluates the velocity twice a step: sampling_steps must be even, got {self.sampling_steps}"
+            )
 
 
 class FlowHead(DenoisingHead):
     config_class = FlowConfig
 
     def make_sampling_times(self):
-        return torch.arange(self.config.sampling_steps) / self.config.sampling_steps
+        if self.config.solver == "euler":
+            return torch.arange(self.config.sampling_steps) / self.config.sampling_steps
+        starts = torch.arange(self.config.sampling_steps // 2) / (self.config.sampling_steps // 2)
+        return torch.stack([starts, starts + 0.5 / len(starts)], dim=1).flatten()  # each step's start, then its middle
 
     def noised(self, clean):
         t = 1 - self.training_noise_levels(len(clean), clean.device)
@@ -42,6 +61,12 @@ class FlowHead(DenoisingHead):
         return noisy, t, clean - noise
 
     def integrate(self, predict: Predict, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        for i in range(self.config.sampling_steps):
-            x = x.add(predict(i, x), alpha=1 / self.config.sampling_steps)
+        if self.config.solver == "euler":
+            for i in range(self.config.sampling_steps):
+                x = x.add(predict(i, x), alpha=1 / self.config.sampling_steps)
+            return x
+        step = 2 / self.config.sampling_steps
+        for k in range(self.config.sampling_steps // 2):
+            middle = x.add(predict(2 * k, x), alpha=step / 2)
+            x = x.add(predict(2 * k + 1, middle), alpha=step)
         return x
