@@ -1,11 +1,12 @@
 """Where trained policies fail on FetchPush: on the way to the block, or in the push itself.
 
-    python benchmarks/bench_fetch_push_failures.py                      # 5 methods x 3 seeds x 50 episodes
+    python benchmarks/bench_fetch_push_failures.py                      # 6 methods x 3 seeds x 50 episodes
     python benchmarks/bench_fetch_push_failures.py --methods autoregressive,independent --seeds 1
 
-Needs the `robotics` extra. The cells are `bench_external.py`'s (the same 50 demonstrations, training budget, hidden
-velocities and held-out episode seeds), but each episode is classified by the demonstrator's own reading of the state
-(`PushExpert.phase`): a failure is "knocked" if the block moved more than `bench_fetch_experts.DISTURBED` before the
+Needs the `robotics` extra. The cells are `bench_external.py`'s: the same 50 demonstrations, training budget, hidden
+velocities, weights and held-out episode seeds. The sampling noise comes from another stream, so success counts
+differ from its (by up to 17 of 150 measured). Each episode is classified by the demonstrator's own reading of the
+state (`PushExpert.phase`): a failure is "knocked" if the block moved more than `bench_fetch_experts.DISTURBED` before the
 grip first lined up to push it, "never_pushed" if the grip never lined up and the block stayed put, and
 "after_clean_push" if the grip lined up with the block untouched and the push still missed the goal. Knocking the
 block on the way is what mixing the routes does (`bench_fetch_experts.py`: the demonstrator's marginals drawn apart
@@ -27,7 +28,7 @@ from bench_external import DEMOS, EVAL_SEED, STEPS, WITHOUT_VELOCITIES
 from bench_fetch_experts import DISTURBED
 
 TASK = "gymnasium_robotics:FetchPush-v4"
-METHODS = ("deterministic", "independent", "autoregressive", "variational", "flow")
+METHODS = ("deterministic", "independent", "autoregressive", "variational", "diffusion", "flow")
 
 
 def run_cell(dataset: str, method: str, seed: int, steps: int, episodes: int) -> dict:
