@@ -4,6 +4,7 @@
     python benchmarks/bench_external.py --seeds 1 --episodes 10 --methods deterministic,autoregressive
     python benchmarks/bench_external.py --policy-kwargs '{"chunk_size": 4}'   # action chunks of 4, all executed
     python benchmarks/bench_external.py --velocities                     # Fetch's full observation
+    python benchmarks/bench_external.py --push-split 0.09                # Push's routes part next to the block
 
 Needs the `robotics` extra (gymnasium-robotics pins mujoco < 3.4: use its own virtual environment). Per task it
 records `--demos` demonstrations with the task's scripted demonstrator (`stochact.experts.fetch`), trains every
@@ -79,12 +80,17 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--policy-kwargs", default="{}", help="JSON overrides for make_policy, applied where a method has them.")
     parser.add_argument("--velocities", action="store_true", help="Let the policies see Fetch's velocity entries.")
+    parser.add_argument("--push-split", type=float, default=0.0,
+                        help="PushExpert.SPLIT_DISTANCE (m): the Push routes share a head-on approach down to it.")
     parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
 
     from stochact.data.collect import collect
     from stochact.evaluate import wilson_interval
+    from stochact.experts.fetch import PushExpert
+
+    PushExpert.SPLIT_DISTANCE = args.push_split  # forked workers inherit it, for the fidelity pass
 
     lines = []
 
@@ -98,7 +104,7 @@ def main() -> None:
             dataset = Path(tmp) / f"{task.split(':')[-1]}.hdf5"
             summary = collect(task, args.demos, seed=0, out=dataset, progress=False)
             emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
-                  "demonstrator_success": summary.successes / summary.episodes})
+                  "demonstrator_success": summary.successes / summary.episodes, "push_split": args.push_split})
             overrides = {**({} if args.velocities else WITHOUT_VELOCITIES), **json.loads(args.policy_kwargs)}
             jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides)
                      for m in args.methods.split(",") for s in range(args.seeds)]

@@ -4,7 +4,7 @@ dimension independently from the demonstrator's own marginals.
 One JSON line per figure. Needs the `robotics` extra (gymnasium-robotics 1.4, mujoco 3.3). Run from the
 repository root:
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_fetch_experts.py [--episodes 100] [--tasks FetchPush-v4]
+    OMP_NUM_THREADS=1 python benchmarks/bench_fetch_experts.py [--episodes 100] [--tasks FetchPush-v4] [--push-split 0.09]
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 
 from stochact.experts import make_expert
 from stochact.experts.base import independent_marginals
-from stochact.experts.fetch import block_frame, read_state, way_past
+from stochact.experts.fetch import PushExpert, block_frame, read_state, way_past
 
 DRAWS = 64
 """Joint draws per step from which the independent-marginal action is assembled."""
@@ -99,7 +99,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--tasks", nargs="+", default=["FetchPickAndPlace-v4", "FetchPush-v4"])
+    parser.add_argument("--push-split", type=float, default=0.0, help="PushExpert.SPLIT_DISTANCE (m).")
     args = parser.parse_args()
+    PushExpert.SPLIT_DISTANCE = args.push_split
     for task in args.tasks:
         for controller in ("expert", "joint_per_step", "independent_marginals"):
             print(json.dumps(run(task, args.episodes, controller)), flush=True)

@@ -96,7 +96,27 @@ def test_unknown_reset_option_raises(task):
         env.reset(seed=0, options={"no_such_option": 1})
 
 
-@pytest.mark.parametrize("kwargs", [{"obs_mode": "pixels"}, {"image_size": 4}, {"render_mode": "human"}])
+@pytest.mark.parametrize("task", ARM_TASKS)
+def test_first_frame_keeps_the_episode_s_first_picture(task):
+    env = _make(task, obs_mode="image", image_size=48, first_frame=True)
+    check_env(env.unwrapped)
+    first, _ = env.reset(seed=2)
+    np.testing.assert_array_equal(first["first_image"], first["image"])
+    obs = first
+    for action in np.random.default_rng(0).integers(0, [3, 3, 3, 2], size=(6, 4)):
+        obs = env.step(action)[0]
+    np.testing.assert_array_equal(obs["first_image"], first["image"])
+    assert not np.array_equal(obs["image"], first["image"]), "the tool moved, so the current picture changed"
+    again, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(again["first_image"], again["image"])
+    assert not np.array_equal(again["first_image"], first["image"])
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"obs_mode": "pixels"}, {"image_size": 4}, {"render_mode": "human"}, {"obs_mode": "state", "first_frame": True}],
+)
 def test_bad_constructor_arguments_raise(kwargs):
     from stochact.envs.arm.reach import ReachEnv
 

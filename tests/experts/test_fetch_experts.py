@@ -147,6 +147,37 @@ def test_push_routes_disagree_at_every_step_of_the_approach():
     assert steps > 20 and two_apart >= 0.9 * steps
 
 
+def test_push_routes_share_the_approach_down_to_the_split_distance(monkeypatch):
+    """With `SPLIT_DISTANCE` set, every route drives straight at a block in the way until the grip is that close,
+    and only then do they part; the demonstrator still succeeds."""
+    monkeypatch.setattr(PushExpert, "SPLIT_DISTANCE", 0.09)
+    env, _ = _make("FetchPush-v4")
+    experts = _push_experts_by_route(env)
+    shared = parted = 0
+    for seed in (0, 2, 3):  # the block straight ahead of the grip at the start
+        env.reset(seed=seed)
+        for _ in range(env.spec.max_episode_steps):
+            s = read_state(env.unwrapped)
+            frame = block_frame(s)
+            if frame.along <= 0 or experts["over"].phase() == "push":
+                break
+            actions = np.array([expert.act()[:3] for expert in experts.values()])
+            spread = np.abs(actions - actions.mean(axis=0)).max()
+            if np.hypot(frame.along, frame.across) > 0.09 + 0.01:
+                assert spread < 0.2, (seed, actions)  # the same move but for the stick jitter
+                shared += 1
+            elif np.hypot(frame.along, frame.across) < 0.09:
+                parted += spread > 0.3
+            env.step(experts["left"].act())
+    assert shared >= 3 and parted >= 1
+    env.reset(seed=0)
+    while True:
+        _, _, terminated, truncated, info = env.step(experts["over"].act())
+        if terminated or truncated:
+            break
+    assert info["is_success"]
+
+
 def test_push_sample_draws_a_fresh_route_per_row():
     env, expert = _make("FetchPush-v4")
     env.reset(seed=0)  # the block straight ahead of the grip

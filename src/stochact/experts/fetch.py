@@ -233,6 +233,10 @@ class PushExpert(Expert):
     """Each demonstrator's largest deflection in the table plane, uniform."""
     JITTER = 0.03
     """Std of the independent per-axis stick noise."""
+    SPLIT_DISTANCE = 0.0
+    """Grip distance (m) from the block's centre down to which every route drives straight at a block in the way,
+    so that the routes part only next to it, as the paper's Reach modes part at the obstacle (0: they part where
+    the grip starts). `bench_external.py --push-split` sets it (measured at 9 cm: it moved no head apart, README)."""
 
     def __init__(self, env: gymnasium.Env, seed: int | None = None):
         super().__init__(env, seed)
@@ -301,6 +305,11 @@ class PushExpert(Expert):
             return forward * f.u - 2.0 * f.across * f.v, to_push_height, 1.0
         to_behind = self._behind(s, f) - s.grip[:2]
         distance = float(np.hypot(f.along, f.across))
+        at_push_height = s.grip[2] < self.PUSH_Z + self.LIFTED
+        if distance > self.SPLIT_DISTANCE > 0 and at_push_height and self._blocked(s, f):
+            # Overshoot the split point by 3 cm so that the grip reaches it moving, not creeping.
+            heading = (s.block[:2] - s.grip[:2]) / distance
+            return (distance - self.SPLIT_DISTANCE + 0.03) * heading, to_push_height, 1.0
         if route == "over":
             if np.linalg.norm(to_behind) < self.DOCKED:
                 return to_behind, to_push_height, 1.0

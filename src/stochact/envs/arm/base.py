@@ -58,16 +58,20 @@ class ArmEnv(gymnasium.Env, abc.ABC):
         obs_mode: ObsMode = "image",
         image_size: int = 150,
         render_mode: str | None = None,
+        first_frame: bool = False,
     ):
         if obs_mode not in ("image", "state"):
             raise ValueError(f"obs_mode must be 'image' or 'state', got {obs_mode!r}")
         if not isinstance(image_size, (int, np.integer)) or not 16 <= image_size <= 640:
             raise ValueError(f"image_size must be an int in [16, 640], got {image_size!r}")
+        if first_frame and obs_mode != "image":
+            raise ValueError("first_frame=True needs obs_mode='image': it adds the episode's first camera image")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.obs_mode = obs_mode
         self.image_size = int(image_size)
         self.render_mode = render_mode
+        self.first_frame = bool(first_frame)
 
         self.model = mujoco.MjModel.from_xml_path(str(ASSETS / self.SCENE))
         self.data = mujoco.MjData(self.model)
@@ -88,8 +92,9 @@ class ArmEnv(gymnasium.Env, abc.ABC):
         self.grid_high = np.asarray(self.GRID_HIGH, dtype=np.int64)
 
         self.action_space = spaces.MultiDiscrete([3, 3, 3, 2])
+        frame = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
         first = (
-            {"image": spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)}
+            {"image": frame, **({"first_image": frame} if self.first_frame else {})}
             if obs_mode == "image"
             else {"object_state": spaces.Box(-1.0, 1.0, (self._object_state_size(),), np.float32)}
         )
@@ -105,6 +110,7 @@ class ArmEnv(gymnasium.Env, abc.ABC):
         self.gripper_closed = False
         self.mode: str | None = None
         self._failure: str | None = None
+        self._first_image: np.ndarray | None = None
 
     # -- task hooks -------------------------------------------------------------------------------
     @abc.abstractmethod
@@ -147,6 +153,7 @@ class ArmEnv(gymnasium.Env, abc.ABC):
         self.data.qpos[self._finger_qpos] = ctrl
         mujoco.mj_forward(self.model, self.data)
         mujoco.mj_step(self.model, self.data, nstep=25)  # let objects settle on the table (0.1 s)
+        self._first_image = self._render_image() if self.first_frame else None
         return self._observation(), self._info(False)
 
     def step(self, action):
@@ -222,11 +229,12 @@ class ArmEnv(gymnasium.Env, abc.ABC):
         return self._renderer.render()
 
     def _observation(self) -> dict[str, np.ndarray]:
-        first = (
-            {"image": self._render_image()}
-            if self.obs_mode == "image"
-            else {"object_state": self._object_state().astype(np.float32)}
-        )
+        if self.obs_mode == "image":
+            first = {"image": self._render_image()}
+            if self.first_frame:
+                first["first_image"] = self._first_image.copy()
+        else:
+            first = {"object_state": self._object_state().astype(np.float32)}
         return {
             **first,
             "ee_pos": self.ee_pos.astype(np.float32),

@@ -50,7 +50,7 @@ class PickPlaceEnv(ArmEnv):
     `"misplaced"` when, lifted once, it is back on the table untouched outside the hollow.
 
     ## Arguments
-    `obs_mode`, `image_size`, `render_mode` as for every arm task. The task has no discrete modes
+    `obs_mode`, `image_size`, `render_mode`, `first_frame` as for every arm task. The task has no discrete modes
     (`MODES = ()`, `info["mode"]` stays None).
     """
 
@@ -60,8 +60,8 @@ class PickPlaceEnv(ArmEnv):
     GRID_HIGH = (8, 24, 3)
     MODES = ()
 
-    def __init__(self, obs_mode="image", image_size: int = 150, render_mode: str | None = None):
-        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode)
+    def __init__(self, **kwargs: Any):
+        super().__init__(**kwargs)
         m = self.model
         self._cube_qpos = m.joint("cube").qposadr[0]
         self._cube_qvel = m.joint("cube").dofadr[0]

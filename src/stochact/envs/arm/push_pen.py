@@ -51,7 +51,7 @@ class PushPenEnv(ArmEnv):
     limit.
 
     ## Arguments
-    `obs_mode`, `image_size`, `render_mode` as for every arm task. `info["mode"]`: "reposition" once
+    `obs_mode`, `image_size`, `render_mode`, `first_frame` as for every arm task. `info["mode"]`: "reposition" once
     the tool has touched the pen more than 1.5 cm from its middle on both sides, "forward" when the
     pen has gone half way having been pushed on one side only.
     """
@@ -62,8 +62,8 @@ class PushPenEnv(ArmEnv):
     GRID_HIGH = (12, 42, 6)
     MODES = ("forward", "reposition")
 
-    def __init__(self, obs_mode="image", image_size: int = 150, render_mode: str | None = None):
-        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode)
+    def __init__(self, **kwargs: Any):
+        super().__init__(**kwargs)
         m = self.model
         self._pen_qpos = m.joint("pen").qposadr[0]
         self._pen_body = m.body("pen").id

@@ -70,8 +70,8 @@ class ReachEnv(ArmEnv):
     GRID_HIGH = (22, 22, 8)
     MODES = ("right", "down", "over")
 
-    def __init__(self, obs_mode="image", image_size: int = 150, render_mode: str | None = None):
-        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode)
+    def __init__(self, **kwargs: Any):
+        super().__init__(**kwargs)
         m = self.model
         self._block_bodies = [m.body(f"obstacle_{i}").id for i in range(3)]
         self.block_geoms = np.array([m.geom(f"obstacle_{i}").id for i in range(3)])
