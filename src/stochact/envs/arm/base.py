@@ -40,6 +40,10 @@ class ArmEnv(gymnasium.Env, abc.ABC):
     Subclasses define `SCENE` (MJCF file in assets/), `HOME` (tool home, m), `GRID_LOW`/`GRID_HIGH`
     (workspace bounds in grid steps from home), `MODES`, and implement `_reset_task`,
     `_object_state`, `_object_state_size` and `_evaluate`.
+
+    Arguments shared by every task: `obs_mode` ("image": the top camera; "state": object poses), `image_size` (the
+    camera image's side, px), `render_mode` (None or "rgb_array") and `first_frame` (with "image": also
+    `first_image`, the camera image taken at reset, before the tool moves, in every observation of the episode).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
@@ -93,14 +97,14 @@ class ArmEnv(gymnasium.Env, abc.ABC):
 
         self.action_space = spaces.MultiDiscrete([3, 3, 3, 2])
         frame = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
-        first = (
+        view = (
             {"image": frame, **({"first_image": frame} if self.first_frame else {})}
             if obs_mode == "image"
             else {"object_state": spaces.Box(-1.0, 1.0, (self._object_state_size(),), np.float32)}
         )
         self.observation_space = spaces.Dict(
             {
-                **first,
+                **view,
                 "ee_pos": spaces.Box(-1.0, 1.0, (3,), np.float32),
                 "gripper": spaces.Box(0.0, 1.0, (1,), np.float32),
             }
@@ -230,13 +234,13 @@ class ArmEnv(gymnasium.Env, abc.ABC):
 
     def _observation(self) -> dict[str, np.ndarray]:
         if self.obs_mode == "image":
-            first = {"image": self._render_image()}
+            view = {"image": self._render_image()}
             if self.first_frame:
-                first["first_image"] = self._first_image.copy()
+                view["first_image"] = self._first_image.copy()
         else:
-            first = {"object_state": self._object_state().astype(np.float32)}
+            view = {"object_state": self._object_state().astype(np.float32)}
         return {
-            **first,
+            **view,
             "ee_pos": self.ee_pos.astype(np.float32),
             "gripper": np.array([float(self.gripper_closed)], dtype=np.float32),
         }
