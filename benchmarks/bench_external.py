@@ -25,6 +25,7 @@ import os
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from functools import partial
 from pathlib import Path
 
 TASKS = ("gymnasium_robotics:FetchPickAndPlace-v4", "gymnasium_robotics:FetchPush-v4")
@@ -40,7 +41,20 @@ WITHOUT_VELOCITIES = {"ignore": ["observation[14:25]"]}
 Fetch's `observation`): velocity says what the last action was, and a policy that reads it copies it."""
 
 
-def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict) -> dict:
+def demonstrator(push_split: float, env, seed: int | None):
+    """The task's demonstrator; Push's routes share a head-on approach down to `push_split` (m) from the block."""
+    from stochact.experts import make_expert
+    from stochact.experts.fetch import PushExpert
+
+    expert = make_expert(env, seed)
+    if isinstance(expert, PushExpert):
+        expert.SPLIT_DISTANCE = push_split
+    return expert
+
+
+def run_cell(
+    dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict, push_split: float
+) -> dict:
     import torch
 
     torch.set_num_threads(1)
@@ -57,7 +71,7 @@ def run_cell(dataset: str, task: str, method: str, seed: int, steps: int, episod
     train_s = time.perf_counter() - start
     result = evaluate(
         policy, task, episodes=episodes, seed=EVAL_SEED + 1000 * seed, num_envs=1,
-        fidelity=FidelityConfig(episodes=1, samples=64, max_states=30),
+        fidelity=FidelityConfig(episodes=1, samples=64, max_states=30), expert_fn=partial(demonstrator, push_split),
     )
     fidelity = result.fidelity
     return {
@@ -88,9 +102,6 @@ def main() -> None:
 
     from stochact.data.collect import collect
     from stochact.evaluate import wilson_interval
-    from stochact.experts.fetch import PushExpert
-
-    PushExpert.SPLIT_DISTANCE = args.push_split  # forked workers inherit it, for the fidelity pass
 
     lines = []
 
@@ -102,11 +113,12 @@ def main() -> None:
         jobs = []
         for task in args.tasks.split(","):
             dataset = Path(tmp) / f"{task.split(':')[-1]}.hdf5"
-            summary = collect(task, args.demos, seed=0, out=dataset, progress=False)
+            summary = collect(task, args.demos, seed=0, out=dataset, progress=False,
+                              expert_fn=partial(demonstrator, args.push_split))
             emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
                   "demonstrator_success": summary.successes / summary.episodes, "push_split": args.push_split})
             overrides = {**({} if args.velocities else WITHOUT_VELOCITIES), **json.loads(args.policy_kwargs)}
-            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides)
+            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides, args.push_split)
                      for m in args.methods.split(",") for s in range(args.seeds)]
         start = time.perf_counter()
         with ProcessPoolExecutor(args.workers) as pool:

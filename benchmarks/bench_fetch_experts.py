@@ -37,7 +37,7 @@ def _first_key(action: np.ndarray) -> str | None:
     return "xyz"[moved[0]] if len(moved) else None
 
 
-def run(task: str, episodes: int, controller: str) -> dict:
+def run(task: str, episodes: int, controller: str, push_split: float = 0.0) -> dict:
     """Success, mode shares and mean steps to first success of `controller` over `episodes` seeds.
 
     Push's mode is the way the grip first got past the block (over it, or on its left or right) before
@@ -45,6 +45,8 @@ def run(task: str, episodes: int, controller: str) -> dict:
     whose way past is the route it drew."""
     env = gymnasium.make(f"gymnasium_robotics:{task}")
     expert = make_expert(env, seed=0)
+    if isinstance(expert, PushExpert):
+        expert.SPLIT_DISTANCE = push_split
     rng = np.random.default_rng(12345)
     wins, modes, steps, disturbed, kept = 0, Counter(), [], 0, 0
     for episode in range(episodes):
@@ -101,10 +103,9 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=["FetchPickAndPlace-v4", "FetchPush-v4"])
     parser.add_argument("--push-split", type=float, default=0.0, help="PushExpert.SPLIT_DISTANCE (m).")
     args = parser.parse_args()
-    PushExpert.SPLIT_DISTANCE = args.push_split
     for task in args.tasks:
         for controller in ("expert", "joint_per_step", "independent_marginals"):
-            print(json.dumps(run(task, args.episodes, controller)), flush=True)
+            print(json.dumps(run(task, args.episodes, controller, args.push_split)), flush=True)
 
 
 if __name__ == "__main__":
