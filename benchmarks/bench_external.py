@@ -5,6 +5,7 @@
     python benchmarks/bench_external.py --policy-kwargs '{"chunk_size": 4}'   # action chunks of 4, all executed
     python benchmarks/bench_external.py --velocities                     # Fetch's full observation
     python benchmarks/bench_external.py --push-split 0.09                # Push's routes part next to the block
+    python benchmarks/bench_external.py --pick-overshoot 0.5             # PickAndPlace's grasp sometimes slides past
 
 Needs the `robotics` extra (gymnasium-robotics pins mujoco < 3.4: use its own virtual environment). Per task it
 records `--demos` demonstrations with the task's scripted demonstrator (`stochact.experts.fetch`), trains every
@@ -41,19 +42,23 @@ WITHOUT_VELOCITIES = {"ignore": ["observation[14:25]"]}
 Fetch's `observation`): velocity says what the last action was, and a policy that reads it copies it."""
 
 
-def demonstrator(push_split: float, env, seed: int | None):
-    """The task's demonstrator; Push's routes share a head-on approach down to `push_split` (m) from the block."""
+def demonstrator(push_split: float, pick_overshoot: float, env, seed: int | None):
+    """The task's demonstrator; Push's routes share a head-on approach down to `push_split` (m) from the block, and
+    PickAndPlace slides past the block instead of closing on it with probability `pick_overshoot`."""
     from stochact.experts import make_expert
     from stochact.experts.fetch import PushExpert
 
     expert = make_expert(env, seed)
     if isinstance(expert, PushExpert):
         expert.SPLIT_DISTANCE = push_split
+    else:
+        expert.OVERSHOOT = pick_overshoot
     return expert
 
 
 def run_cell(
-    dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict, push_split: float
+    dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict, push_split: float,
+    pick_overshoot: float,
 ) -> dict:
     import torch
 
@@ -71,7 +76,7 @@ def run_cell(
     train_s = time.perf_counter() - start
     result = evaluate(
         policy, task, episodes=episodes, seed=EVAL_SEED + 1000 * seed, num_envs=1,
-        fidelity=FidelityConfig(episodes=1, samples=64, max_states=30), expert_fn=partial(demonstrator, push_split),
+        fidelity=FidelityConfig(episodes=1, samples=64, max_states=30), expert_fn=partial(demonstrator, push_split, pick_overshoot),
     )
     fidelity = result.fidelity
     return {
@@ -96,6 +101,8 @@ def main() -> None:
     parser.add_argument("--velocities", action="store_true", help="Let the policies see Fetch's velocity entries.")
     parser.add_argument("--push-split", type=float, default=0.0,
                         help="PushExpert.SPLIT_DISTANCE (m): the Push routes share a head-on approach down to it.")
+    parser.add_argument("--pick-overshoot", type=float, default=0.0,
+                        help="PickAndPlaceExpert.OVERSHOOT: how often a grasp slides past the block first.")
     parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -114,11 +121,11 @@ def main() -> None:
         for task in args.tasks.split(","):
             dataset = Path(tmp) / f"{task.split(':')[-1]}.hdf5"
             summary = collect(task, args.demos, seed=0, out=dataset, progress=False,
-                              expert_fn=partial(demonstrator, args.push_split))
+                              expert_fn=partial(demonstrator, args.push_split, args.pick_overshoot))
             emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
-                  "demonstrator_success": summary.successes / summary.episodes, "push_split": args.push_split})
+                  "demonstrator_success": summary.successes / summary.episodes, "push_split": args.push_split, "pick_overshoot": args.pick_overshoot})
             overrides = {**({} if args.velocities else WITHOUT_VELOCITIES), **json.loads(args.policy_kwargs)}
-            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides, args.push_split)
+            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides, args.push_split, args.pick_overshoot)
                      for m in args.methods.split(",") for s in range(args.seeds)]
         start = time.perf_counter()
         with ProcessPoolExecutor(args.workers) as pool:

@@ -5,6 +5,7 @@ One JSON line per figure. Needs the `robotics` extra (gymnasium-robotics 1.4, mu
 repository root:
 
     OMP_NUM_THREADS=1 python benchmarks/bench_fetch_experts.py [--episodes 100] [--tasks FetchPush-v4] [--push-split 0.09]
+        [--pick-overshoot 0.5]
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def _first_key(action: np.ndarray) -> str | None:
     return "xyz"[moved[0]] if len(moved) else None
 
 
-def run(task: str, episodes: int, controller: str, push_split: float = 0.0) -> dict:
+def run(task: str, episodes: int, controller: str, push_split: float = 0.0, pick_overshoot: float = 0.0) -> dict:
     """Success, mode shares and mean steps to first success of `controller` over `episodes` seeds.
 
     Push's mode is the way the grip first got past the block (over it, or on its left or right) before
@@ -47,6 +48,8 @@ def run(task: str, episodes: int, controller: str, push_split: float = 0.0) -> d
     expert = make_expert(env, seed=0)
     if isinstance(expert, PushExpert):
         expert.SPLIT_DISTANCE = push_split
+    else:
+        expert.OVERSHOOT = pick_overshoot
     rng = np.random.default_rng(12345)
     wins, modes, steps, disturbed, kept = 0, Counter(), [], 0, 0
     for episode in range(episodes):
@@ -102,10 +105,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--tasks", nargs="+", default=["FetchPickAndPlace-v4", "FetchPush-v4"])
     parser.add_argument("--push-split", type=float, default=0.0, help="PushExpert.SPLIT_DISTANCE (m).")
+    parser.add_argument("--pick-overshoot", type=float, default=0.0, help="PickAndPlaceExpert.OVERSHOOT.")
     args = parser.parse_args()
     for task in args.tasks:
         for controller in ("expert", "joint_per_step", "independent_marginals"):
-            print(json.dumps(run(task, args.episodes, controller, args.push_split)), flush=True)
+            print(json.dumps(run(task, args.episodes, controller, args.push_split, args.pick_overshoot)), flush=True)
 
 
 if __name__ == "__main__":

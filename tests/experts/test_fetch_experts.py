@@ -1,5 +1,5 @@
-"""Fetch demonstrators (Gymnasium-Robotics): successful, multimodal, read-only, and their Push routes (one
-per demonstration) do not survive drawing the action dimensions independently."""
+"""Fetch demonstrators (Gymnasium-Robotics): successful, multimodal, read-only, and neither their Push routes (one
+per demonstration) nor PickAndPlace's grasps that slide past survive drawing the action dimensions independently."""
 
 from __future__ import annotations
 
@@ -80,6 +80,62 @@ def test_keyboard_presses_one_key_at_a_time_in_every_order():
         assert np.isin(draws[:, 3], [-1.0, 1.0]).all()
         assert (np.count_nonzero(draws[:, :3], axis=1) <= 1).all()
         env.step(draws[0])
+
+
+def _at_the_grasp(env, expert, seed: int) -> None:
+    """Run `expert` from episode `seed` until it is lined up at the block with the fingers open, about to close."""
+    env.reset(seed=seed)
+    expert.reset()
+    for _ in range(env.spec.max_episode_steps):
+        s = read_state(env.unwrapped)
+        target, gripper, _ = expert._plan(s)
+        if gripper < 0 and not target.any() and s.finger_width > expert.OPEN_WIDTH:
+            return
+        env.step(expert.act())
+    raise AssertionError("the demonstrator never reached the block")
+
+
+def test_pick_overshoot_slides_past_the_block_and_back(monkeypatch):
+    """With `OVERSHOOT` set, the grasp is a choice between closing and sliding the open fingers past the block;
+    a slide leaves the block where it was and is undone at the next step, and the demonstrator still succeeds."""
+    monkeypatch.setattr(PickAndPlaceExpert, "OVERSHOOT", 0.5)
+    env, expert = _make("FetchPickAndPlace-v4")
+    _at_the_grasp(env, expert, seed=3)
+    draws = expert.sample(400)
+    closes, slides = np.all(draws == [0, 0, 0, -1], axis=1), np.all(draws == [1, 0, 0, 1], axis=1)
+    assert np.all(closes | slides) and 0.4 < slides.mean() < 0.6
+    block = read_state(env.unwrapped).block
+    env.step(np.array([1, 0, 0, 1], dtype=env.action_space.dtype))
+    after = read_state(env.unwrapped)
+    np.testing.assert_allclose(after.block, block, atol=0.003)
+    assert after.grip[0] - block[0] > 0.02 and after.finger_width > expert.OPEN_WIDTH
+    back = expert.sample(20)
+    assert np.all(back[:, 0] < 0) and np.all(back[:, 1:3] == 0) and np.all(back[:, 3] == 1)
+    wins = 0
+    for seed in range(100, 104):
+        env.reset(seed=seed)
+        expert.reset()
+        while True:
+            _, _, terminated, truncated, info = env.step(expert.act())
+            if terminated or truncated:
+                break
+        wins += bool(info["is_success"])
+    assert wins >= 3
+
+
+def test_pick_overshoot_drawn_dimension_by_dimension_closes_on_nothing(monkeypatch):
+    """The marginals' mixed draw, sliding while closing, shuts the fingers beside the block: no grasp."""
+    monkeypatch.setattr(PickAndPlaceExpert, "OVERSHOOT", 0.5)
+    env, expert = _make("FetchPickAndPlace-v4")
+    _at_the_grasp(env, expert, seed=3)
+    rng = np.random.default_rng(0)
+    mixed = np.array([independent_marginals(expert.sample(64), rng) for _ in range(200)])
+    assert 0.15 < np.mean((mixed[:, 0] > 0) & (mixed[:, 3] < 0)) < 0.35  # about half of a half: slide and close
+    env.step(np.array([1, 0, 0, -1], dtype=env.action_space.dtype))
+    for _ in range(3):
+        env.step(np.array([0, 0, 1, -1], dtype=env.action_space.dtype))  # lift
+    s = read_state(env.unwrapped)
+    assert s.finger_width < expert.HELD_WIDTH and s.grip[2] - s.block[2] > 0.05  # shut on nothing, block left below
 
 
 def _push_experts_by_route(env) -> dict[str, PushExpert]:

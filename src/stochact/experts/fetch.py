@@ -73,7 +73,12 @@ class PickAndPlaceExpert(Expert):
     Every order of the allowed keys is safe: the block is approached from above only once lined up and
     carried sideways only once lifted, so the axes that may move together never collide. The
     per-dimension marginals therefore give diagonal moves and idle steps, which cost time but no
-    physical failure: this task has no harmful combination of its modes.
+    physical failure: by default this task has no harmful combination of its modes.
+
+    `OVERSHOOT` adds the paper's harmful combination: lined up at the block with the fingers open, the person sometimes holds
+    the x key a moment too long instead of pressing the gripper key, slides the open fingers past the block
+    (they straddle it across y, so it stays put) and slides back at the next step. Drawn dimension by
+    dimension, the two choices close the fingers while sliding past, on nothing.
     """
 
     COARSE = 0.02
@@ -95,10 +100,17 @@ class PickAndPlaceExpert(Expert):
     """|height error| (m) at the block within which the fingers close."""
     HELD_OFFSET = 0.02
     """How far (m, per axis) the block's centre may be from the grip site while held."""
+    OVERSHOOT = 0.0
+    """P(slide past the block along +x instead of closing on it), at each grasp; 0: never. `bench_external.py
+    --pick-overshoot` sets it."""
+    SLIDE_BACK = 0.045
+    """|x offset| (m) from the block, at grasp height with the fingers open, up to which a slide past is undone
+    at that height rather than by lining up again from above."""
 
     def sample(self, n: int) -> np.ndarray:
         _check_count(n)
-        target, gripper, tolerance = self._plan(read_state(self.env))
+        s = read_state(self.env)
+        target, gripper, tolerance = self._plan(s)
         keys = np.where(np.abs(target) > self.COARSE, 1.0, self.FINE) * np.sign(target)
         moving = np.flatnonzero(np.abs(target) > tolerance)
         actions = np.zeros((n, 4), dtype=self.env.action_space.dtype)
@@ -106,6 +118,9 @@ class PickAndPlaceExpert(Expert):
         if len(moving):
             axes = self.np_random.choice(moving, size=n)
             actions[np.arange(n), axes] = keys[axes]
+        elif gripper < 0 and self.OVERSHOOT > 0 and s.finger_width > self.OPEN_WIDTH:  # at the block, about to close
+            past = self.np_random.random(n) < self.OVERSHOOT
+            actions[past] = (1.0, 0.0, 0.0, 1.0)
         return actions
 
     def _plan(self, s: FetchState) -> tuple[np.ndarray, float, float]:
@@ -124,6 +139,9 @@ class PickAndPlaceExpert(Expert):
         if lined_up and abs(offset[2]) < self.GRASP_TOLERANCE:
             return np.zeros(3), -1.0, self.TOLERANCE  # at the block: close on it
         open_ = s.finger_width > self.OPEN_WIDTH
+        slid_past = abs(offset[1]) < self.TOLERANCE and abs(offset[0]) < self.SLIDE_BACK
+        if self.OVERSHOOT > 0 and open_ and slid_past and abs(offset[2]) < self.GRASP_TOLERANCE:
+            return np.array([offset[0], 0.0, 0.0]), 1.0, self.TOLERANCE
         descend = lined_up and open_
         return offset + [0.0, 0.0, 0.0 if descend else self.HOVER], 1.0, self.TOLERANCE
 
