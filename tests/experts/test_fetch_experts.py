@@ -38,19 +38,24 @@ def test_make_expert_returns_the_task_demonstrator(task, cls):
     assert isinstance(expert, cls)
 
 
-@pytest.mark.parametrize("task", FETCH_EXPERTS)
-def test_demonstrator_succeeds(task):
-    env, expert = _make(task)
+def _wins(env, expert, seeds: range) -> int:
+    """Episodes of `seeds` that `expert` finishes successfully."""
     wins = 0
-    for seed in range(4):
-        env.reset(seed=100 + seed)
+    for seed in seeds:
+        env.reset(seed=seed)
         expert.reset()
         while True:
             _, _, terminated, truncated, info = env.step(expert.act())
             if terminated or truncated:
                 break
         wins += bool(info["is_success"])
-    assert wins >= 3
+    return wins
+
+
+@pytest.mark.parametrize("task", FETCH_EXPERTS)
+def test_demonstrator_succeeds(task):
+    env, expert = _make(task)
+    assert _wins(env, expert, range(100, 104)) >= 3
 
 
 @pytest.mark.parametrize("task", FETCH_EXPERTS)
@@ -111,16 +116,7 @@ def test_pick_overshoot_slides_past_the_block_and_back(monkeypatch):
     assert after.grip[0] - block[0] > 0.02 and after.finger_width > expert.OPEN_WIDTH
     back = expert.sample(20)
     assert np.all(back[:, 0] < 0) and np.all(back[:, 1:3] == 0) and np.all(back[:, 3] == 1)
-    wins = 0
-    for seed in range(100, 104):
-        env.reset(seed=seed)
-        expert.reset()
-        while True:
-            _, _, terminated, truncated, info = env.step(expert.act())
-            if terminated or truncated:
-                break
-        wins += bool(info["is_success"])
-    assert wins >= 3
+    assert _wins(env, expert, range(100, 104)) >= 3
 
 
 def test_pick_overshoot_drawn_dimension_by_dimension_closes_on_nothing(monkeypatch):
