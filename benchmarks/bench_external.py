@@ -42,23 +42,16 @@ WITHOUT_VELOCITIES = {"ignore": ["observation[14:25]"]}
 Fetch's `observation`): velocity says what the last action was, and a policy that reads it copies it."""
 
 
-def demonstrator(push_split: float, pick_overshoot: float, env, seed: int | None):
-    """The task's demonstrator; Push's routes share a head-on approach down to `push_split` (m) from the block, and
-    PickAndPlace slides past the block instead of closing on it with probability `pick_overshoot`."""
-    from stochact.experts import make_expert
-    from stochact.experts.fetch import PushExpert
-
-    expert = make_expert(env, seed)
-    if isinstance(expert, PushExpert):
-        expert.SPLIT_DISTANCE = push_split
-    else:
-        expert.OVERSHOOT = pick_overshoot
-    return expert
+def demonstrator_options(task: str, push_split: float, pick_overshoot: float) -> dict[str, float]:
+    """The settings that differ from the task's default demonstrator: Push's routes share a head-on approach down to
+    `push_split` (m) from the block; PickAndPlace slides past the block instead of closing on it with probability
+    `pick_overshoot`."""
+    options = {"SPLIT_DISTANCE": push_split} if task.endswith("FetchPush-v4") else {"OVERSHOOT": pick_overshoot}
+    return {name: value for name, value in options.items() if value}
 
 
 def run_cell(
-    dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict, push_split: float,
-    pick_overshoot: float,
+    dataset: str, task: str, method: str, seed: int, steps: int, episodes: int, overrides: dict, expert_options: dict
 ) -> dict:
     import torch
 
@@ -76,7 +69,8 @@ def run_cell(
     train_s = time.perf_counter() - start
     result = evaluate(
         policy, task, episodes=episodes, seed=EVAL_SEED + 1000 * seed, num_envs=1,
-        fidelity=FidelityConfig(episodes=1, samples=64, max_states=30), expert_fn=partial(demonstrator, push_split, pick_overshoot),
+        fidelity=FidelityConfig(episodes=1, samples=64, max_states=30),
+        expert_fn=partial(stochact.make_expert, options=expert_options),
     )
     fidelity = result.fidelity
     return {
@@ -120,12 +114,12 @@ def main() -> None:
         jobs = []
         for task in args.tasks.split(","):
             dataset = Path(tmp) / f"{task.split(':')[-1]}.hdf5"
-            summary = collect(task, args.demos, seed=0, out=dataset, progress=False,
-                              expert_fn=partial(demonstrator, args.push_split, args.pick_overshoot))
+            options = demonstrator_options(task, args.push_split, args.pick_overshoot)
+            summary = collect(task, args.demos, seed=0, out=dataset, progress=False, expert_options=options)
             emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
                   "demonstrator_success": summary.successes / summary.episodes, "push_split": args.push_split, "pick_overshoot": args.pick_overshoot})
             overrides = {**({} if args.velocities else WITHOUT_VELOCITIES), **json.loads(args.policy_kwargs)}
-            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides, args.push_split, args.pick_overshoot)
+            jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides, options)
                      for m in args.methods.split(",") for s in range(args.seeds)]
         start = time.perf_counter()
         with ProcessPoolExecutor(args.workers) as pool:

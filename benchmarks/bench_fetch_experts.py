@@ -24,7 +24,7 @@ import numpy as np
 
 from stochact.experts import make_expert
 from stochact.experts.base import independent_marginals
-from stochact.experts.fetch import PushExpert, block_frame, read_state, way_past
+from stochact.experts.fetch import block_frame, read_state, way_past
 
 DRAWS = 64
 """Joint draws per step from which the independent-marginal action is assembled."""
@@ -45,11 +45,8 @@ def run(task: str, episodes: int, controller: str, push_split: float = 0.0, pick
     its first push, "none" if it never did; for the demonstrator `route_kept` is the share of episodes
     whose way past is the route it drew."""
     env = gymnasium.make(f"gymnasium_robotics:{task}")
-    expert = make_expert(env, seed=0)
-    if isinstance(expert, PushExpert):
-        expert.SPLIT_DISTANCE = push_split
-    else:
-        expert.OVERSHOOT = pick_overshoot
+    options = {"SPLIT_DISTANCE": push_split} if task == "FetchPush-v4" else {"OVERSHOOT": pick_overshoot}
+    expert = make_expert(env, seed=0, options=options)
     rng = np.random.default_rng(12345)
     wins, modes, steps, disturbed, kept = 0, Counter(), [], 0, 0
     for episode in range(episodes):

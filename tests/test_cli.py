@@ -82,6 +82,10 @@ def test_unknown_task_and_method(tmp_path, grid_run):
         "--env-kwargs must be a JSON object",
     )
     _assert_one_line_error(
+        _run("collect", "stochact/DriveStraight-v0", "-n", 1, "--expert-options", '{"NOPE": 1}', "--out", tmp_path / "x.hdf5"),
+        "DriveStraightExpert has no setting 'NOPE'",
+    )
+    _assert_one_line_error(
         _run("train", grid_run / "grid.hdf5", "--method", "telepathy", "--out", tmp_path / "r"),
         "unknown method 'telepathy'", "autoregressive",
     )

@@ -22,6 +22,7 @@ import importlib
 import importlib.util
 import json
 import os
+from functools import partial
 from pathlib import Path
 from typing import Any, Iterator, Optional
 
@@ -45,6 +46,10 @@ TASK_FILE = "task.json"
 EVAL_FILE = "eval.json"
 METRICS_FILE = "metrics.jsonl"
 
+EXPERT_OPTIONS_HELP = (
+    'JSON settings of the scripted demonstrator, e.g. \'{"OVERSHOOT": 0.5}\' for FetchPickAndPlace (its upper-case '
+    "class constants; an unknown name lists them)."
+)
 SUCCESS_KEY_HELP = (
     "Info key that reports success, for a task whose signal is none of info['is_success'], info['success'], "
     "env.is_success()['task'] (its final step's value counts)."
@@ -99,6 +104,7 @@ def collect(
     require_success: bool = typer.Option(False, help="Skip failed demonstrations until N succeed."),
     success_key: Optional[str] = typer.Option(None, help=SUCCESS_KEY_HELP),
     success_reward: Optional[float] = typer.Option(None, help=SUCCESS_REWARD_HELP),
+    expert_options: str = typer.Option("{}", help=EXPERT_OPTIONS_HELP),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Record the task's scripted demonstrator into a robomimic-layout HDF5 dataset."""
@@ -107,12 +113,13 @@ def collect(
 
     with _one_line_errors():
         kwargs = _json_object(env_kwargs, "--env-kwargs")
+        options = _json_object(expert_options, "--expert-options")
         success = SuccessConfig(success_key, success_reward)
         _writable_dir(out.parent)
         try:
             summary = run_collect(
                 task, episodes, seed, out, env_kwargs=kwargs, progress=progress, require_success=require_success,
-                success=success,
+                success=success, expert_options=options,
             )
         except KeyboardInterrupt:
             from stochact.data.hdf5 import load_demonstrations
@@ -277,6 +284,9 @@ def eval_command(
         None, help="Gymnasium id to evaluate in, instead of the env the dataset names (required when it names none)."
     ),
     env_kwargs: Optional[str] = typer.Option(None, help="JSON keyword arguments for --env (default: the dataset's)."),
+    expert_options: Optional[str] = typer.Option(
+        None, help=EXPERT_OPTIONS_HELP + " The fidelity check's demonstrator (default: the dataset's)."
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary.
@@ -299,6 +309,10 @@ def eval_command(
                 "(a Gymnasium id whose spaces match the dataset's)"
             )
         kwargs = _json_object(env_kwargs, "--env-kwargs") if env_kwargs is not None else env_args.get("env_kwargs") or {}
+        options = (
+            _json_object(expert_options, "--expert-options") if expert_options is not None
+            else env_args.get("expert_options") or {}
+        )
         policy = stochact.load_policy(directory)
         demonstrations = None
         if diagnose and distributed.is_main():
@@ -318,6 +332,7 @@ def eval_command(
             success=success,
             max_steps=max_steps,
             fidelity=FidelityConfig() if fidelity else None,
+            expert_fn=partial(stochact.make_expert, options=options),
             demonstrations=demonstrations,
             progress=progress,
         )

@@ -100,6 +100,20 @@ def test_bad_arguments(tmp_path):
         collect(GRID, 1, out=tmp_path / "x.hdf5", progress=False)  # GridWorld has no registered expert
 
 
+def test_expert_options_are_recorded_and_a_bad_one_leaves_the_file_alone(tmp_path):
+    out = tmp_path / "pick.hdf5"
+    options = {"P_PICK_OVERSHOOT": 0.0, "P_PLACE_OVERSHOOT": 0.0}
+    collect("stochact/PickPlace-v0", 2, out=out, env_kwargs={"obs_mode": "state"}, progress=False, expert_options=options)
+    demos, info = load_demonstrations(out)
+    assert info.env_args["expert_options"] == options
+    before = out.read_bytes()
+    with pytest.raises(ValueError, match="no setting 'NOPE'"):
+        collect("stochact/PickPlace-v0", 1, out=out, progress=False, expert_options={"NOPE": 1})
+    assert out.read_bytes() == before
+    collect("stochact/PickPlace-v0", 1, out=tmp_path / "plain.hdf5", env_kwargs={"obs_mode": "state"}, progress=False)
+    assert "expert_options" not in load_demonstrations(tmp_path / "plain.hdf5")[1].env_args
+
+
 def test_sigint_during_cli_collection_keeps_finished_episodes(tmp_path):
     out = tmp_path / "line.hdf5"
     command = [sys.executable, "-c", "from stochact.cli import app; app()", "collect", "stochact/LineFollow-v0",

@@ -129,3 +129,42 @@ def test_independent_marginals_fail_physically(task, n, max_success, failure):
     success = np.mean([i["is_success"] for i in infos])
     assert success <= max_success
     assert any(i["failure"] == failure for i in infos)
+
+
+def _choices_per_episode(expert, env, seed: int) -> int:
+    """States of one demonstrated episode at which the demonstrator has more than one action."""
+    env.reset(seed=seed)
+    expert.reset()
+    choices = 0
+    while True:
+        choices += sum(p > 0 for p in expert.action_distribution().values()) > 1
+        _, _, terminated, truncated, _ = env.step(expert.act())
+        if terminated or truncated:
+            return choices
+
+
+def test_options_override_a_demonstrator_s_settings():
+    """`make_expert(..., options)` changes that demonstrator only: with both overshoots off, PickPlace never chooses."""
+    env = gymnasium.make("stochact/PickPlace-v0", obs_mode="state")
+    settings = PickPlaceExpert.settings()
+    assert settings == {"P_PICK_OVERSHOOT": 0.5, "P_PLACE_OVERSHOOT": 0.6, "BOTTOM": -4}
+    plain = make_expert(env, seed=0, options={"P_PICK_OVERSHOOT": 0, "P_PLACE_OVERSHOOT": 0.0})
+    assert sum(_choices_per_episode(plain, env, seed) for seed in range(3)) == 0
+    assert sum(_choices_per_episode(make_expert(env, seed=0), env, seed) for seed in range(3)) >= 3
+    assert PickPlaceExpert.P_PICK_OVERSHOOT == 0.5  # the class keeps its defaults
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"NOPE": 1}, "no setting 'NOPE'; its settings: BOTTOM, P_PICK_OVERSHOOT, P_PLACE_OVERSHOOT"),
+        ({"P_PICK_OVERSHOOT": "half"}, "must be a finite number"),
+        ({"P_PICK_OVERSHOOT": float("nan")}, "must be a finite number"),
+        ({"P_PICK_OVERSHOOT": True}, "must be a finite number"),
+        ({"BOTTOM": -3.5}, "must be a whole number"),
+    ],
+)
+def test_bad_options_are_refused(options, match):
+    env = gymnasium.make("stochact/PickPlace-v0", obs_mode="state")
+    with pytest.raises(ValueError, match=match):
+        make_expert(env, seed=0, options=options)

@@ -29,10 +29,10 @@ from stochact.link.auth import generate_key, write_key
 from stochact.teleop.session import TeleopConfig
 
 SRC = Path(stochact.__file__).resolve().parents[1]
-PICTURE_WITHIN_S = 30.0
+PICTURE_WITHIN_S = 60.0
 """How soon after the command starts its window must show the task. The target is 5 s (measured 2.7-3.3 s on an idle
-2-core machine, mostly importing torch); the bound leaves room for a loaded CI machine, so the test checks that the
-picture comes, not how fast."""
+2-core machine, mostly importing torch); the bound leaves room for a loaded CI machine (a CI run once took over 30 s),
+so the test checks that the picture comes, not how fast."""
 SETTLE_S = 0.5
 """Pause between key groups: at least two 5 Hz frames, so each group is its own run of actions."""
 
@@ -86,7 +86,7 @@ def xdotool(display: str, *args: str, timeout: float = 10.0) -> str:
     return result.stdout.strip()
 
 
-def find_window(display: str, title: str, process: subprocess.Popen, timeout: float = 30.0) -> str:
+def find_window(display: str, title: str, process: subprocess.Popen, timeout: float = PICTURE_WITHIN_S) -> str:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if process.poll() is not None:

@@ -52,6 +52,7 @@ def collect(
     max_attempts: int | None = None,
     success: SuccessConfig = SuccessConfig(),
     expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
+    expert_options: Mapping[str, Any] | None = None,
 ) -> CollectSummary:
     """Run `task`'s demonstrator for `episodes` episodes and write them to `out` (robomimic HDF5).
 
@@ -61,7 +62,7 @@ def collect(
     are skipped (their seeds are used up) until `episodes` successes, at most `max_attempts`
     (default 10 × episodes) episodes in all. Success is judged as `stochact eval` judges it (`success`
     names the signal where the env's is not a built-in convention). `expert_fn` builds the demonstrator (a task outside stochact
-    brings its own).
+    brings its own); `expert_options` override its settings (`Expert.configure`) and are stored in the file's env_args.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -69,13 +70,17 @@ def collect(
     if max_attempts < episodes:
         raise ValueError(f"max_attempts ({max_attempts}) must be >= episodes ({episodes})")
     env_kwargs = dict(env_kwargs or {})
+    options = dict(expert_options or {})
+    build = (lambda env, seed: expert_fn(env, seed).configure(options)) if options else expert_fn
     env = JudgeSuccess(make_env(task, env_kwargs), success)
+    build(env, None)  # an unknown task or setting fails here, before `out` is touched
     successes = samples = attempts = 0
     modes: Counter[str] = Counter()
     try:
         with (
             DemoWriter(
-                out, task, env_kwargs, "scripted", observation_space=env.observation_space, action_space=env.action_space
+                out, task, env_kwargs, "scripted", observation_space=env.observation_space, action_space=env.action_space,
+                expert_options=options,
             ) as writer,
             tqdm(total=episodes, desc=f"collect {task}", unit="ep", disable=not progress) as bar,
         ):
@@ -87,7 +92,7 @@ def collect(
                     )
                 episode_seed = seed + attempts
                 attempts += 1
-                observations, actions, rewards, info, final = run_expert_episode(env, episode_seed, expert_fn)
+                observations, actions, rewards, info, final = run_expert_episode(env, episode_seed, build)
                 judged = judgement_in(info).success
                 if require_success and judged is None:
                     raise ValueError(

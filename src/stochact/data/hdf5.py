@@ -3,7 +3,8 @@
 The schema (keys, shapes, dtypes, units, index order) is written down in docs/dataset-format.md.
 In short::
 
-    data/                      attrs: total (int), env_args (JSON {"env_name", "type", "env_kwargs"}),
+    data/                      attrs: total (int), env_args (JSON {"env_name", "type", "env_kwargs"}, and
+                                      "expert_options" where the demonstrator's settings were changed),
                                       observation_space / action_space (JSON, optional; stochact's own)
     data/demo_<i>/             attrs: num_samples (T), seed, mode, success, source (each optional on read)
     data/demo_<i>/obs/<key>    (T, ...) the observation *before* action t; uint8 images (T, H, W, C)
@@ -68,6 +69,7 @@ class DemoWriter:
         observation_space: spaces.Space | None = None,
         action_space: spaces.Space | None = None,
         append: bool = False,
+        expert_options: Mapping[str, Any] | None = None,
     ):
         if source not in ("scripted", "human"):
             raise ValueError(f"source must be 'scripted' or 'human', got {source!r}")
@@ -75,6 +77,8 @@ class DemoWriter:
             raise ValueError("env_name must be a non-empty gymnasium id (e.g. 'stochact/Reach-v0')")
         self.path = Path(path)
         self.env_args = {"env_name": env_name, "type": GYM_ENV_TYPE, "env_kwargs": dict(env_kwargs or {})}
+        if expert_options:
+            self.env_args["expert_options"] = dict(expert_options)
         self.source = source
         self.observation_space = observation_space
         self.action_space = action_space
@@ -89,7 +93,9 @@ class DemoWriter:
             self._file = _open_hdf5(self.path, "r+")
             data = self._file.require_group("data")
             stored = json.loads(data.attrs.get("env_args", "{}"))
-            if stored.get("env_name") != env_name or stored.get("env_kwargs", {}) != self.env_args["env_kwargs"]:
+            if any(stored.get(key, {}) != self.env_args.get(key, {}) for key in ("env_kwargs", "expert_options")) or (
+                stored.get("env_name") != env_name
+            ):
                 self._file.close()
                 raise ValueError(
                     f"cannot append to {self.path}: it holds env_args {stored}, not {self.env_args}"
@@ -285,6 +291,8 @@ class DatasetInfo:
     spaces_from: Literal["file", "env", "data"]
     """Where the spaces came from: stored in the file, built from the env, or inferred from the data."""
     episodes: tuple[EpisodeInfo, ...] = field(default_factory=tuple)
+    expert_options: dict[str, Any] = field(default_factory=dict)
+    """Settings of the scripted demonstrator that differ from its defaults (`Expert.configure`)."""
 
     @classmethod
     def from_env_args(
@@ -301,12 +309,14 @@ class DatasetInfo:
             action_space=action_space,
             spaces_from=spaces_from,
             episodes=tuple(episodes),
+            expert_options=dict(env_args.get("expert_options") or {}),
         )
 
     @property
     def env_args(self) -> dict[str, Any]:
         """robomimic's env_args, as stored in the file."""
-        return {"env_name": self.env_name, "type": self.env_type, "env_kwargs": dict(self.env_kwargs)}
+        env_args = {"env_name": self.env_name, "type": self.env_type, "env_kwargs": dict(self.env_kwargs)}
+        return {**env_args, "expert_options": dict(self.expert_options)} if self.expert_options else env_args
 
     @property
     def num_samples(self) -> int:
@@ -390,7 +400,7 @@ def _read_env_args(data: h5py.Group, path: Path) -> dict[str, Any]:
         raise ValueError(f"{path}: data attribute env_args is not valid JSON: {err}") from None
     if not isinstance(env_args, dict):
         raise ValueError(f"{path}: data attribute env_args must be a JSON object, got {preview(raw)}")
-    for key, kind in (("env_name", str), ("env_kwargs", dict), ("type", int)):
+    for key, kind in (("env_name", str), ("env_kwargs", dict), ("type", int), ("expert_options", dict)):
         if env_args.get(key) is not None and not isinstance(env_args[key], kind):
             raise ValueError(f"{path}: env_args {key} must be a {kind.__name__}, got {preview(env_args[key])}")
     return env_args

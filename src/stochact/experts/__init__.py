@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
+from typing import Any
 
 import gymnasium
 
@@ -21,14 +23,15 @@ _EXPERTS: dict[str, str] = {
 }
 
 
-def make_expert(env: gymnasium.Env, seed: int | None = None) -> Expert:
-    """The demonstrator for `env`'s task, bound to that env instance."""
+def make_expert(env: gymnasium.Env, seed: int | None = None, options: Mapping[str, Any] | None = None) -> Expert:
+    """The demonstrator for `env`'s task, bound to that env instance, with `options` overriding its settings
+    (`Expert.configure`)."""
     env_id = env.spec.id if env.spec is not None else None
     if env_id not in _EXPERTS:
         raise ValueError(f"no demonstrator for env {env_id!r}; known tasks: {', '.join(_EXPERTS)}")
     module_name, class_name = _EXPERTS[env_id].split(":")
     expert_class = getattr(importlib.import_module(module_name), class_name)
-    return expert_class(env, seed=seed)
+    return expert_class(env, seed=seed).configure(options or {})
 
 
 __all__ = ["Expert", "make_expert"]

@@ -11,6 +11,8 @@ people who drove the real car, and the Fetch Push demonstrator keeps a per-episo
 from __future__ import annotations
 
 import abc
+from collections.abc import Mapping
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -25,6 +27,31 @@ class Expert(abc.ABC):
 
     def reset(self) -> None:
         """Called after `env.reset()`; forget anything tied to the previous episode."""
+
+    @classmethod
+    def settings(cls) -> dict[str, float]:
+        """The demonstrator's numeric settings (its upper-case class constants) and their defaults."""
+        return {
+            name: value for klass in reversed(cls.__mro__) for name, value in vars(klass).items()
+            if name.isupper() and isinstance(value, (int, float)) and not isinstance(value, bool)
+        }
+
+    def configure(self, options: Mapping[str, Any]) -> Expert:
+        """Override settings for this demonstrator only (e.g. {"OVERSHOOT": 0.5}); returns it."""
+        known = self.settings()
+        for name, value in options.items():
+            if name not in known:
+                raise ValueError(
+                    f"{type(self).__name__} has no setting {name!r}; its settings: {', '.join(sorted(known)) or 'none'}"
+                )
+            whole = isinstance(known[name], int)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or (
+                whole and value != int(value)
+            ):
+                kind = "a whole number" if whole else "a finite number"
+                raise ValueError(f"{type(self).__name__} setting {name} must be {kind}, got {value!r}")
+            setattr(self, name, int(value) if whole else float(value))
+        return self
 
     @property
     def mode(self) -> str | None:
