@@ -117,7 +117,8 @@ def main() -> None:
             options = demonstrator_options(task, args.push_split, args.pick_overshoot)
             summary = collect(task, args.demos, seed=0, out=dataset, progress=False, expert_options=options)
             emit({"task": task, "demonstrations": summary.episodes, "samples": summary.samples,
-                  "demonstrator_success": summary.successes / summary.episodes, "push_split": args.push_split, "pick_overshoot": args.pick_overshoot})
+                  "demonstrator_success": summary.successes / summary.episodes, "push_split": args.push_split,
+                  "pick_overshoot": args.pick_overshoot})
             overrides = {**({} if args.velocities else WITHOUT_VELOCITIES), **json.loads(args.policy_kwargs)}
             jobs += [(str(dataset), task, m, s, args.steps, args.episodes, overrides, options)
                      for m in args.methods.split(",") for s in range(args.seeds)]

@@ -22,6 +22,7 @@ from collections import Counter
 import gymnasium
 import numpy as np
 
+from bench_external import demonstrator_options
 from stochact.experts import make_expert
 from stochact.experts.base import independent_marginals
 from stochact.experts.fetch import block_frame, read_state, way_past
@@ -45,8 +46,7 @@ def run(task: str, episodes: int, controller: str, push_split: float = 0.0, pick
     its first push, "none" if it never did; for the demonstrator `route_kept` is the share of episodes
     whose way past is the route it drew."""
     env = gymnasium.make(f"gymnasium_robotics:{task}")
-    options = {"SPLIT_DISTANCE": push_split} if task == "FetchPush-v4" else {"OVERSHOOT": pick_overshoot}
-    expert = make_expert(env, seed=0, options=options)
+    expert = make_expert(env, seed=0, options=demonstrator_options(task, push_split, pick_overshoot))
     rng = np.random.default_rng(12345)
     wins, modes, steps, disturbed, kept = 0, Counter(), [], 0, 0
     for episode in range(episodes):

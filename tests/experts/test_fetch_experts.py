@@ -22,9 +22,9 @@ from stochact.experts.fetch import PUSH_MODES, PickAndPlaceExpert, PushExpert, b
 FETCH_EXPERTS = {"FetchPickAndPlace-v4": PickAndPlaceExpert, "FetchPush-v4": PushExpert}
 
 
-def _make(task: str, seed: int = 0):
+def _make(task: str, seed: int = 0, options: dict | None = None):
     env = gymnasium.make(f"gymnasium_robotics:{task}")
-    return env, make_expert(env, seed=seed)
+    return env, make_expert(env, seed=seed, options=options)
 
 
 def _sim_state(env) -> list[np.ndarray]:
@@ -100,11 +100,10 @@ def _at_the_grasp(env, expert, seed: int) -> None:
     raise AssertionError("the demonstrator never reached the block")
 
 
-def test_pick_overshoot_slides_past_the_block_and_back(monkeypatch):
+def test_pick_overshoot_slides_past_the_block_and_back():
     """With `OVERSHOOT` set, the grasp is a choice between closing and sliding the open fingers past the block;
     a slide leaves the block where it was and is undone at the next step, and the demonstrator still succeeds."""
-    monkeypatch.setattr(PickAndPlaceExpert, "OVERSHOOT", 0.5)
-    env, expert = _make("FetchPickAndPlace-v4")
+    env, expert = _make("FetchPickAndPlace-v4", options={"OVERSHOOT": 0.5})
     _at_the_grasp(env, expert, seed=3)
     draws = expert.sample(400)
     closes, slides = np.all(draws == [0, 0, 0, -1], axis=1), np.all(draws == [1, 0, 0, 1], axis=1)
@@ -119,10 +118,9 @@ def test_pick_overshoot_slides_past_the_block_and_back(monkeypatch):
     assert _wins(env, expert, range(100, 104)) >= 3
 
 
-def test_pick_overshoot_drawn_dimension_by_dimension_closes_on_nothing(monkeypatch):
+def test_pick_overshoot_drawn_dimension_by_dimension_closes_on_nothing():
     """The marginals' mixed draw, sliding while closing, shuts the fingers beside the block: no grasp."""
-    monkeypatch.setattr(PickAndPlaceExpert, "OVERSHOOT", 0.5)
-    env, expert = _make("FetchPickAndPlace-v4")
+    env, expert = _make("FetchPickAndPlace-v4", options={"OVERSHOOT": 0.5})
     _at_the_grasp(env, expert, seed=3)
     rng = np.random.default_rng(0)
     mixed = np.array([independent_marginals(expert.sample(64), rng) for _ in range(200)])
