@@ -145,3 +145,30 @@ def test_reach_lifting_over_the_blocks_is_not_a_touch():
         _, _, terminated, _, info = env.step(np.array([2, 2, 1, 1]))
         assert not terminated
     assert info["mode"] == "over"
+
+
+def _cuboid_pixels(image: np.ndarray) -> int:
+    """Pixels of the cuboid's orange in a PickPlace camera image."""
+    r, g, b = (image[..., i].astype(int) for i in range(3))
+    return int(np.sum((r > 150) & (g > 70) & (g < 170) & (b < 70) & (r - g > 50)))
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_pick_place_camera_sees_the_cuboid_under_the_tool(seed):
+    """From pixels, lined up over the cuboid must look different from a step short of it or a step past it: the
+    grasp decides whether it is held centred or 1 cm off, and 1 cm off is released outside the hollow."""
+    env = _make("stochact/PickPlace-v0", obs_mode="image", image_size=150)
+    obs, _ = env.reset(seed=seed)
+    whole = _cuboid_pixels(obs["image"])
+    to_cube = np.round(env.unwrapped.grid_state()[0]).astype(int)
+    for _ in range(abs(to_cube[0])):
+        obs = env.step(np.array([1 + np.sign(to_cube[0]), 1, 1, 0]))[0]
+    seen = {}
+    for _ in range(to_cube[1] + 2):  # along +y at travel height, to one step past the cuboid
+        obs = env.step(np.array([1, 2, 1, 0]))[0]
+        seen[int(np.round(env.unwrapped.grid_state()[0][1]))] = _cuboid_pixels(obs["image"])
+    env.close()
+    assert whole >= 30
+    assert seen[1] == whole, "a step short of the cuboid, the tool hides none of it"
+    assert seen[0] >= whole / 2, f"lined up over the cuboid the camera sees {seen[0]} of its {whole} pixels"
+    assert seen[-1] <= seen[0] / 3, "a step past it, the palm hides most of what lined up shows"

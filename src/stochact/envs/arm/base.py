@@ -77,7 +77,7 @@ class ArmEnv(gymnasium.Env, abc.ABC):
         self.render_mode = render_mode
         self.first_frame = bool(first_frame)
 
-        self.model = mujoco.MjModel.from_xml_path(str(ASSETS / self.SCENE))
+        self.model = self._scene().compile()
         self.data = mujoco.MjData(self.model)
         self.n_substeps = round(CONTROL_DT / self.model.opt.timestep)
         if self.n_substeps % self.SUBSTEP_CHUNK:
@@ -117,6 +117,10 @@ class ArmEnv(gymnasium.Env, abc.ABC):
         self._first_image: np.ndarray | None = None
 
     # -- task hooks -------------------------------------------------------------------------------
+    def _scene(self) -> mujoco.MjSpec:
+        """The task's scene before it is compiled; a task whose robot differs edits it here."""
+        return mujoco.MjSpec.from_file(str(ASSETS / self.SCENE))
+
     @abc.abstractmethod
     def _object_state_size(self) -> int:
         """Length of the `object_state` observation."""

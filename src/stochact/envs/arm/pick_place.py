@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from stochact.envs.arm.base import STEP, ArmEnv
+
+if TYPE_CHECKING:
+    import mujoco
 
 CUBE_HOME = np.array([0.0, -0.08])
 TARGET_HOME = np.array([0.0, 0.06])
@@ -16,6 +19,11 @@ PLACE_TOLERANCE = 0.004
 the hollow (radius 1.65 cm)."""
 LIFTED = 0.01
 """Cube bottom height (m) above which it counts as picked up."""
+SLIM_TOOL_HALF_WIDTH = 0.003
+"""Half width (m) of the palm and the stem along y (the shared tool's palm is 2.4 cm square). The paper picks and
+places with another arm than it reaches and pushes with (a Dobot Magician). Under the wide palm the 1 cm deep cuboid
+vanishes from the top camera, so a policy from pixels cannot tell a tool lined up with it from one a step off; the
+grasp then holds it 1 cm off centre, and it is released outside the hollow."""
 
 
 class PickPlaceEnv(ArmEnv):
@@ -24,8 +32,10 @@ class PickPlaceEnv(ArmEnv):
     ## Description
     A 2 x 1 x 3 cm cuboid stands on the table; 14 cm further along +y (right in the image) a red
     "O" is drawn on the table. The tool grasps by friction between its two position-controlled
-    fingers (no weld). Demonstrators sometimes slide one step past the cuboid before closing, or
-    slide it one step (diagonally) past the target before releasing, and correct at the next step.
+    fingers (no weld); its palm is slimmer than the cuboid is deep, so the top camera still sees
+    the cuboid with the tool right above it (`SLIM_TOOL_HALF_WIDTH`). Demonstrators sometimes
+    slide one step past the cuboid before closing, or slide it one step (diagonally) past the
+    target before releasing, and correct at the next step.
     The fingers take 0.25 s for a full stroke, so a release made while moving drags the cuboid.
 
     ## Action Space
@@ -59,6 +69,13 @@ class PickPlaceEnv(ArmEnv):
     GRID_LOW = (-8, -3, -4)
     GRID_HIGH = (8, 24, 3)
     MODES = ()
+
+    def _scene(self) -> mujoco.MjSpec:
+        spec = super()._scene()
+        palm, stem = spec.geom("palm"), spec.geom("stem")
+        palm.size = [palm.size[0], SLIM_TOOL_HALF_WIDTH, palm.size[2]]
+        stem.size = [SLIM_TOOL_HALF_WIDTH, stem.size[1], 0.0]
+        return spec
 
     def __init__(self, **kwargs: Any):
         super().__init__(**kwargs)
