@@ -117,8 +117,8 @@ class ReproduceConfig:
     arm_image_size: int | None = None
     """Camera image side (px) of every arm task with `arm_obs="image"`; None = each task's own
     (`TaskSetup.image_size`): 64 for Reach and PushPen, which keeps the ordering of the methods at a third of the
-    paper's 150 px training cost, and 150 for PickPlace, whose hollow moves by 1 cm (1.9 px at 64) between
-    episodes (docs/results/image/README.md)."""
+    paper's 150 px training cost, and 150 for PickPlace, whose cuboid and hollow move by 1 cm (1.9 px at 64)
+    between episodes: at 64 px its autoregressive cells reached 22-48% (docs/results/image/README.md)."""
     fidelity: bool = True
     """Measure the joint distance to the demonstrator on visited states (skipped in quick mode)."""
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY

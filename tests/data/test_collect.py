@@ -118,7 +118,9 @@ def test_sigint_during_cli_collection_keeps_finished_episodes(tmp_path):
     out = tmp_path / "line.hdf5"
     command = [sys.executable, "-c", "from stochact.cli import app; app()", "collect", "stochact/LineFollow-v0",
                "--episodes", "200", "--out", str(out)]
-    process = subprocess.Popen(command, stderr=subprocess.PIPE)
+    # A shell's background job ignores SIGINT, and the child would inherit that: give it the default back.
+    default_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, preexec_fn=default_sigint)
     try:
         seen = b""
         while b"| 2/200" not in seen:  # tqdm's bar on stderr: two episodes written

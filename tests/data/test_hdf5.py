@@ -167,7 +167,10 @@ _WRITER_SCRIPT = textwrap.dedent(
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_interrupted_writer_leaves_a_readable_file_with_every_finished_episode(tmp_path, sig):
     path = tmp_path / "interrupted.hdf5"
-    process = subprocess.Popen([sys.executable, "-c", _WRITER_SCRIPT, str(path)], stdout=subprocess.PIPE, text=True)
+    process = subprocess.Popen(  # with SIGINT's default action, which a shell's background job would have ignored
+        [sys.executable, "-c", _WRITER_SCRIPT, str(path)], stdout=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         for _ in range(3):
             finished = int(process.stdout.readline())  # blocks until that episode is flushed
