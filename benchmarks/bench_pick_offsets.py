@@ -50,7 +50,7 @@ def main() -> None:
         draws = torch.Generator().manual_seed(cell["seed"])
         outcomes: collections.Counter[str] = collections.Counter()
         grasps: collections.Counter[str] = collections.Counter()
-        first_seed = Cell(**{field.name: cell[field.name] for field in dataclasses.fields(Cell)}).eval_seed
+        first_seed = Cell(**{field.name: cell[field.name] for field in dataclasses.fields(Cell) if field.name in cell}).eval_seed
         for episode in range(args.episodes):
             obs, _ = env.reset(seed=first_seed + episode)
             grasp = None

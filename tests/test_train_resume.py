@@ -62,23 +62,25 @@ def dataset(tmp_path_factory) -> Path:
 
 # wgan shares gan's two optimisers and differs only in its critic's loss; its 5 critic steps would triple the time.
 RESUMED_METHODS = [m for m in stochact.methods() if m != "wgan"]
+# ...and once with a weight average, which the checkpoint carries beside the weights.
+RESUMED_RUNS = [(method, ()) for method in RESUMED_METHODS] + [("variational", ("--ema-decay", 0.99))]
 
 
-@pytest.mark.parametrize("method", RESUMED_METHODS)
-def test_killed_and_resumed_run_matches_an_uninterrupted_one(method, dataset, tmp_path):
+@pytest.mark.parametrize("method, options", RESUMED_RUNS, ids=lambda value: "-".join(map(str, value)) if isinstance(value, tuple) else value)
+def test_killed_and_resumed_run_matches_an_uninterrupted_one(method, options, dataset, tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT)]),
            "OMP_NUM_THREADS": str(torch.get_num_threads())}
     killed = subprocess.run(
         [sys.executable, "-c", DOOMED_RUN, str(KILL_AT), "train", str(dataset), "-m", method, "--out", str(tmp_path / "a"),
-         *map(str, TRAIN)],
+         *map(str, TRAIN + options)],
         env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
     )
     assert killed.returncode == -signal.SIGKILL, killed.stderr
     assert json.loads((tmp_path / "a" / "last" / checkpoint.PROGRESS_FILE).read_text())["step"] == KILL_AT // EVERY * EVERY
 
-    result = _train(dataset, "-m", method, "--out", tmp_path / "a", *TRAIN, "--resume")
+    result = _train(dataset, "-m", method, "--out", tmp_path / "a", *TRAIN, *options, "--resume")
     assert result.exit_code == 0, result.output
-    reference = _train(dataset, "-m", method, "--out", tmp_path / "b", *TRAIN)
+    reference = _train(dataset, "-m", method, "--out", tmp_path / "b", *TRAIN, *options)
     assert reference.exit_code == 0, reference.output
 
     for name in ("model.safetensors", "last/model.safetensors", "last/training.pt"):
@@ -109,6 +111,14 @@ def test_resuming_what_cannot_be_resumed_is_a_one_line_error(dataset, tmp_path):
     )
     message = _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--lr", 0.01, "--resume"))
     assert "different settings (lr: 0.001 -> 0.01)" in message
+    message = _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--ema-decay", 0.9, "--resume"))
+    assert "different settings (ema_decay:" in message
+
+
+def test_a_weight_average_decay_outside_0_1_is_a_one_line_error(dataset, tmp_path):
+    for decay in (0, 1, 1.5):
+        message = _one_line_error(_train(dataset, "-m", "independent", "--out", tmp_path / "run", "--steps", 5, "--ema-decay", decay))
+        assert "ema_decay must be in (0, 1)" in message
 
 
 def test_too_few_episodes_to_hold_one_out(tmp_path):

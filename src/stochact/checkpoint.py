@@ -3,7 +3,7 @@
 A run folder holds:
 
     last/   the latest checkpoint: model.safetensors + policy.json (a policy folder `load_policy` reads),
-            training.pt (optimiser states, RNG states; tensors and plain containers only, loaded with
+            training.pt (optimiser states, RNG states, the weight average if any; tensors and plain containers only, loaded with
             weights_only=True) and training.json (steps done, the run's key, the logged metrics, the best score)
     best/   the policy with the best validation score so far (`stochact.validation` says which score), with
             best.json (its step and score)
@@ -26,6 +26,7 @@ from typing import Any, Callable, Iterator
 
 import torch
 
+from stochact.averaging import WeightAverage
 from stochact.policy import Policy, load_policy
 
 DEFAULT_CHECKPOINT_EVERY = 500
@@ -78,12 +79,15 @@ def save(
     batches: torch.Generator,
     progress: Progress,
     key: dict[str, Any],
+    average: WeightAverage | None = None,
 ) -> None:
     """Write `last` (see the module docstring), replacing the previous one atomically."""
     state = {
         "optimizers": {name: optimizer.state_dict() for name, optimizer in optimizers.items()},
         "rng": _rng_state(policy.device, batches),
     }
+    if average is not None:
+        state["average"] = average.state_dict()
     record = {"format": CHECKPOINT_FORMAT, "key": key, "step": progress.step, "history": progress.history, "best": progress.best}
 
     def write(directory: Path) -> None:
@@ -109,6 +113,7 @@ def restore(
     batches: torch.Generator,
     key: dict[str, Any],
     steps: int,
+    average: WeightAverage | None = None,
 ) -> Progress:
     """Load `last` into the policy, optimisers and RNGs; a missing, finished or different run is a ValueError."""
     directory = run_dir / LAST
@@ -126,6 +131,8 @@ def restore(
     for name, optimizer in optimizers.items():
         optimizer.load_state_dict(state["optimizers"][name])
     _set_rng_state(state["rng"], policy.device, batches)
+    if average is not None:
+        average.load_state_dict(state["average"])
     return Progress(record["step"], record["history"], record["best"])
 
 

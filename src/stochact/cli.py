@@ -142,6 +142,9 @@ def train(
     seed: int = typer.Option(0, help="Seeds the weights and the batches."),
     batch_size: int = typer.Option(64, min=1),
     lr: float = typer.Option(1e-3, min=0.0),
+    ema_decay: Optional[float] = typer.Option(
+        None, help="Save the moving average of the weights with this decay (e.g. 0.995) instead of the last step's.",
+    ),
     policy_kwargs: str = typer.Option(
         "{}", help='JSON options for `stochact.make_policy` (encoder, action, chunking and head fields), e.g. '
         '\'{"chunk_size": 8}\' to predict and execute chunks of 8 actions.',
@@ -202,7 +205,7 @@ def train(
             policy, demos, steps=steps, batch_size=batch_size, seed=seed, lr=lr, log_path=out / METRICS_FILE,
             progress=progress, tensorboard_dir=tensorboard, episode_index=info.episode_index(), validation=validation,
             checkpoint_dir=out, checkpoint_every=checkpoint_every, resume=resume,
-            streaming=StreamingConfig(num_workers=workers),
+            streaming=StreamingConfig(num_workers=workers), ema_decay=ema_decay,
         )
         if not distributed.is_main():
             return

@@ -119,6 +119,10 @@ class ReproduceConfig:
     (`TaskSetup.image_size`): 64 for Reach and PushPen, which keeps the ordering of the methods at a third of the
     paper's 150 px training cost, and 150 for PickPlace, whose cuboid and hollow move by 1 cm (1.9 px at 64)
     between episodes: at 64 px its autoregressive cells reached 22-48% (docs/results/image/README.md)."""
+    image_ema_decay: float | None = 0.995
+    """The runs from pixels hand back the moving average of their weights with this decay (`stochact.averaging`);
+    None: the last step's weights. The image policies' success swung by up to 26 points between training seeds with
+    the last step's weights (docs/results/image/README.md measures both)."""
     fidelity: bool = True
     """Measure the joint distance to the demonstrator on visited states (skipped in quick mode)."""
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
@@ -139,6 +143,8 @@ class ReproduceConfig:
             raise ValueError(
                 f"need seeds, episodes, steps >= 1 and workers >= 0; got {self.seeds}, {self.episodes}, {self.steps}, {self.workers}"
             )
+        if self.image_ema_decay is not None and not 0.0 < self.image_ema_decay < 1.0:
+            raise ValueError(f"image_ema_decay must be in (0, 1) or None, got {self.image_ema_decay}")
         if self.checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be >= 1 steps, got {self.checkpoint_every}")
         if self.arm_obs not in ("state", "image"):
@@ -164,6 +170,8 @@ class Cell:
     steps: int
     episodes: int
     fidelity: bool
+    ema_decay: float | None = None
+    """Decay of the weight average training hands back (`stochact.train`'s `ema_decay`); None: the last step's."""
 
     @property
     def name(self) -> str:
@@ -210,6 +218,7 @@ def plan(config: ReproduceConfig) -> list[Cell]:
             task, method, seed, TASKS[task].env_id, task_env_kwargs(config, TASKS[task]),
             task_policy_kwargs(config, TASKS[task], method),
             TASKS[task].demos, config.steps or TASKS[task].steps, config.episodes, config.fidelity,
+            config.image_ema_decay if from_pixels(config, TASKS[task]) else None,
         )
         for task in config.tasks
         for method in config.methods
@@ -312,6 +321,7 @@ def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAU
         stochact.train(
             policy, demos, steps=cell.steps, seed=cell.seed, log_path=directory / "metrics.jsonl", progress=False,
             checkpoint_dir=training, checkpoint_every=checkpoint_every, resume=done is not None, episode_index=info.episode_index(),
+            ema_decay=cell.ema_decay,
         )
     train_s = time.perf_counter() - start
     policy.save(directory / "policy")

@@ -23,6 +23,7 @@ import torch
 from tqdm.auto import tqdm
 
 from stochact import checkpoint, chunking, distributed
+from stochact.averaging import WeightAverage, check_decay
 from stochact.checkpoint import DEFAULT_CHECKPOINT_EVERY
 from stochact.data.batches import GlobalBatches
 from stochact.data.demonstrations import Demonstrations
@@ -52,6 +53,7 @@ def train(
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
     resume: bool = False,
     streaming: StreamingConfig = StreamingConfig(),
+    ema_decay: float | None = None,
 ) -> list[dict[str, float]]:
     """Fit `policy` to `demos` with Adam; returns the logged metrics (also written as JSONL to `log_path`).
 
@@ -68,6 +70,9 @@ def train(
     are read into memory for validation. A policy with `chunk_size` > 1 learns each row's next actions within its
     episode (`stochact.chunking.chunk_rows`), so it needs `episode_index` too.
 
+    `ema_decay` (e.g. 0.995; None: off) hands back the exponential moving average of the weights instead of the
+    last step's (`stochact.averaging`); validation then scores the average, and checkpoints keep it.
+
     Under torchrun `batch_size` is the global batch, split between the processes; only rank 0 logs and writes
     checkpoints, and every process returns the metrics averaged over processes.
     """
@@ -78,6 +83,8 @@ def train(
             f"need steps, batch_size, log_every, checkpoint_every >= 1 and lr > 0; got {steps}, {batch_size}, "
             f"{log_every}, {checkpoint_every}, {lr}"
         )
+    if ema_decay is not None:
+        check_decay(ema_decay)
     if resume and checkpoint_dir is None:
         raise ValueError("resume=True needs the checkpoint_dir to resume from")
     if policy.chunk_size > 1 and episode_index is None:
@@ -94,11 +101,12 @@ def train(
         data: _InMemory | _Streamed = _Streamed(policy, demos, rows, streaming, episode_index)
     else:
         data = _InMemory(policy, demos, rows, episode_index)
+    distributed.broadcast_module(policy)
+    average = WeightAverage(policy, ema_decay) if ema_decay is not None else None
     validator = None
     if validation is not None:
         val_observations, val_actions = data.rows(held_out)
-        validator = Validator(validation, policy, val_observations, val_actions, steps)
-    distributed.broadcast_module(policy)
+        validator = Validator(validation, average.average if average else policy, val_observations, val_actions, steps)
 
     torch.manual_seed(seed + distributed.rank())  # each process its own noise, as rows of one batch get their own
     batches = torch.Generator().manual_seed(seed)
@@ -108,11 +116,11 @@ def train(
     settings = checkpoint.run_key(
         policy, steps=steps, batch_size=batch_size, seed=seed, lr=lr, max_grad_norm=max_grad_norm,
         validation=dataclasses.asdict(validation) if validation is not None else None,
-        data=_fingerprint(demos, held_out),
+        data=_fingerprint(demos, held_out), **({"ema_decay": ema_decay} if ema_decay is not None else {}),
     )
     done = checkpoint.Progress()
     if resume:
-        done = checkpoint.restore(run_dir, policy, optimizers, batches, settings, steps)
+        done = checkpoint.restore(run_dir, policy, optimizers, batches, settings, steps, average)
         if validator is not None:
             validator.best = done.best
     elif run_dir is not None and main:
@@ -145,6 +153,10 @@ def train(
             metrics = policy.head.training_step(
                 policy, batch, batch_actions, optimizers, step / steps, max_grad_norm=max_grad_norm
             )
+            if average is not None:
+                average.update(policy)
+                if step == steps - 1:
+                    average.copy_to(policy)
             if step == done.step:
                 distributed.check_in_sync(policy)
             validated = validator is not None and validator.due(step)
@@ -152,7 +164,7 @@ def train(
                 val_metrics, improved = validator.measure(step)
                 metrics = {**metrics, **val_metrics}
                 if improved and run_dir is not None and main:
-                    checkpoint.save_best(run_dir, policy, validator.best)
+                    checkpoint.save_best(run_dir, validator.policy, validator.best)
             if step % log_every == 0 or step == steps - 1 or validated:
                 metrics = distributed.mean_metrics(metrics)
                 elapsed = time.perf_counter() - start
@@ -168,7 +180,7 @@ def train(
                             writer.add_scalar(f"train/{name}", value, step)
             if run_dir is not None and main and ((step + 1) % checkpoint_every == 0 or step == steps - 1):
                 best = validator.best if validator is not None else None
-                checkpoint.save(run_dir, policy, optimizers, batches, checkpoint.Progress(step + 1, history, best), settings)
+                checkpoint.save(run_dir, policy, optimizers, batches, checkpoint.Progress(step + 1, history, best), settings, average)
     finally:
         source.close()
         policy.eval()
