@@ -10,8 +10,9 @@ trained policy.
 
 The arm tasks run in `obs_mode="state"` by default (object poses instead of the camera image). `--arm-obs image`
 runs them from pixels, each task at its own image size (`TaskSetup.image_size`: 64x64 for Reach and PushPen, the
-paper's 150x150 with random-shift augmentation for PickPlace; `--arm-image-size` sets one size for all):
-docs/results/image/ has the run and its wall time on two CPU cores.
+paper's 150x150 with random-shift augmentation for PickPlace; `--arm-image-size` sets one size for all), and hand
+back the moving average of their weights (`ReproduceConfig.image_ema_decay`): docs/results/image/ has the run and its
+wall time on two CPU cores.
 """
 
 from __future__ import annotations
