@@ -15,9 +15,9 @@ from torch.optim.swa_utils import AveragedModel
 from stochact.policy import Policy
 
 
-def check_decay(decay: float) -> None:
+def check_decay(decay: float, name: str = "ema_decay") -> None:
     if not 0.0 < decay < 1.0:
-        raise ValueError(f"ema_decay must be in (0, 1), got {decay}")
+        raise ValueError(f"{name} must be in (0, 1), got {decay}")
 
 
 class WeightAverage:
@@ -26,10 +26,11 @@ class WeightAverage:
     def __init__(self, policy: Policy, decay: float):
         check_decay(decay)
         self.decay = decay
+        self._updates = 0  # AveragedModel's n_averaged, kept on the host: reading that tensor would sync a GPU
         self._model = AveragedModel(policy, avg_fn=self._blend, use_buffers=False)
 
-    def _blend(self, averaged: torch.Tensor, current: torch.Tensor, updates: torch.Tensor) -> torch.Tensor:
-        decay = min(self.decay, (1.0 + float(updates)) / (10.0 + float(updates)))
+    def _blend(self, averaged: torch.Tensor, current: torch.Tensor, _updates: torch.Tensor) -> torch.Tensor:
+        decay = min(self.decay, (1.0 + self._updates) / (10.0 + self._updates))
         return averaged + (current - averaged) * (1.0 - decay)
 
     @property
@@ -39,6 +40,7 @@ class WeightAverage:
     def update(self, policy: Policy) -> None:
         """Fold the policy's current parameters into the average (after each optimiser step)."""
         self._model.update_parameters(policy)
+        self._updates += 1
 
     def copy_to(self, policy: Policy) -> None:
         """Give `policy` the averaged parameters."""
@@ -51,3 +53,4 @@ class WeightAverage:
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         self._model.load_state_dict(state)
+        self._updates = int(self._model.n_averaged)

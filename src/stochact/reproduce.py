@@ -29,6 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from stochact.averaging import check_decay
 from stochact.checkpoint import DEFAULT_CHECKPOINT_EVERY, LAST, saved_step
 
 PaperMetric = Literal["success", "time"]
@@ -144,8 +145,8 @@ class ReproduceConfig:
             raise ValueError(
                 f"need seeds, episodes, steps >= 1 and workers >= 0; got {self.seeds}, {self.episodes}, {self.steps}, {self.workers}"
             )
-        if self.image_ema_decay is not None and not 0.0 < self.image_ema_decay < 1.0:
-            raise ValueError(f"image_ema_decay must be in (0, 1) or None, got {self.image_ema_decay}")
+        if self.image_ema_decay is not None:
+            check_decay(self.image_ema_decay, "image_ema_decay")
         if self.checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be >= 1 steps, got {self.checkpoint_every}")
         if self.arm_obs not in ("state", "image"):
