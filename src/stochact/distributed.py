@@ -45,8 +45,13 @@ def process_group() -> Iterator[None]:
     dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     try:
         yield
-    finally:
+    except BaseException:
         dist.destroy_process_group()
+        raise
+    # Leave together: a process that tore its group down while rank 0 was still writing the outputs sometimes died
+    # in gloo's shutdown (SIGABRT, "terminate called without an active exception"), failing a finished run.
+    dist.barrier()
+    dist.destroy_process_group()
 
 
 def rank() -> int:
