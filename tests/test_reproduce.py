@@ -57,7 +57,8 @@ def test_from_pixels_each_arm_task_takes_its_own_image_size_and_augmentation_unl
     tasks, methods = ("Reach", "PickPlace", "DriveStraight"), ("autoregressive",)
     own = {c.task: c for c in plan(ReproduceConfig(tasks=tasks, methods=methods, seeds=1, arm_obs="image"))}
     assert (own["Reach"].env_kwargs["image_size"], own["PickPlace"].env_kwargs["image_size"]) == (64, 150)
-    assert "random_shift" not in own["Reach"].policy_kwargs and own["PickPlace"].policy_kwargs["random_shift"] == 8
+    # Every arm task shifts by the same share of its image side: 3 px at 64, 8 px at 150.
+    assert own["Reach"].policy_kwargs["random_shift"] == 3 and own["PickPlace"].policy_kwargs["random_shift"] == 8
     assert "random_shift" not in own["DriveStraight"].policy_kwargs
     set_size = {c.task: c for c in plan(ReproduceConfig(tasks=tasks, methods=methods, seeds=1, arm_obs="image", arm_image_size=64))}
     assert set_size["PickPlace"].env_kwargs["image_size"] == 64

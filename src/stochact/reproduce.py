@@ -10,7 +10,7 @@ trained policy.
 
 The arm tasks run in `obs_mode="state"` by default (object poses instead of the camera image). `--arm-obs image`
 runs them from pixels, each task at its own image size (`TaskSetup.image_size`: 64x64 for Reach and PushPen, the
-paper's 150x150 with random-shift augmentation for PickPlace; `--arm-image-size` sets one size for all), and hand
+paper's 150x150 for PickPlace; `--arm-image-size` sets one size for all) with random-shift augmentation, and hand
 back the moving average of their weights (`ReproduceConfig.image_ema_decay`): docs/results/image/ has the run and its
 wall time on two CPU cores.
 """
@@ -70,6 +70,11 @@ CAR_METHODS = {"joint": {"continuous": "bins"}}
 """The joint head's one categorical over every action needs the PWM values binned (32 x 32 joint values)."""
 CAR_ACTIONS = ("left PWM", "right PWM")
 ARM_ACTIONS = ("x move", "y move", "z move", "gripper")
+ARM_IMAGE_SHIFT = 8 / 150
+"""Random shift of every arm task from pixels, as a share of the image side (8 px at 150, 3 px at 64). Without it
+the image policies can fit the 15 demonstrations' layouts one by one: on Reach the independent head's mixed
+actions then rarely met a block and the variational latent did not carry the choice of route
+(docs/results/image/README.md)."""
 TASKS: dict[str, TaskSetup] = {
     "DriveStraight": TaskSetup(
         "stochact/DriveStraight-v0", 10, "success",
@@ -84,17 +89,17 @@ TASKS: dict[str, TaskSetup] = {
     "Reach": TaskSetup(
         "stochact/Reach-v0", 15, "success",
         {"independent": 0.60, "autoregressive": 1.0, "gan": 1.0, "variational": 1.0}, {"obs_mode": "state"},
-        action_names=ARM_ACTIONS,
+        action_names=ARM_ACTIONS, image_shift=ARM_IMAGE_SHIFT,
     ),
     "PushPen": TaskSetup(
         "stochact/PushPen-v0", 15, "success",
         {"independent": 0.266, "autoregressive": 1.0, "gan": 0.0, "variational": 1.0}, {"obs_mode": "state"},
-        action_names=ARM_ACTIONS,
+        action_names=ARM_ACTIONS, image_shift=ARM_IMAGE_SHIFT,
     ),
     "PickPlace": TaskSetup(
         "stochact/PickPlace-v0", 15, "success",
         {"independent": 0.20, "autoregressive": 1.0, "gan": 0.0, "variational": 1.0}, {"obs_mode": "state"},
-        action_names=ARM_ACTIONS, image_size=150, image_shift=8 / 150,
+        action_names=ARM_ACTIONS, image_size=150, image_shift=ARM_IMAGE_SHIFT,
     ),
 }
 
