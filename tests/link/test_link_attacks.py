@@ -6,6 +6,7 @@ socket. "Moving the car" is any non-zero duty the firmware writes to the simulat
 
 import collections
 import socket
+import threading
 import time
 
 import numpy as np
@@ -17,11 +18,10 @@ from stochact.link.auth import generate_key
 from stochact.link.car_server import CarSimConfig, CarSimServer
 from stochact.link.client import CarClient
 from stochact.link.faults import FaultConfig, FaultProxy
+from stochact.link.firmware import main as fw
 
 SCALE = 4.0
 TAP = FaultConfig(loss=0.0, duplicate=0.0, reorder=0.0, garbage=0.0)
-OUTCOMES = ("accepted", "sessions", "oversized", "malformed", "checksum", "unauthenticated", "replay",
-            "bad_mac", "busy", "duplicate", "stale")
 
 
 def config() -> CarSimConfig:
@@ -76,7 +76,7 @@ def deliver(attacker: socket.socket, car: CarSimServer, datagrams, burst: int = 
 
 def every_datagram_counted(car: CarSimServer) -> bool:
     counters = car.link.counters
-    return sum(counters[name] for name in OUTCOMES) == counters["received"]
+    return sum(counters[name] for name in fw.OUTCOMES) == counters["received"]
 
 
 def attacker_socket(car: CarSimServer) -> socket.socket:
@@ -93,9 +93,9 @@ def test_ten_thousand_forged_and_replayed_datagrams_move_a_rebooted_car_zero_tim
     assert hello[1] == p.KIND_HELLO and len(commands) >= 10
     with CarSimServer(config(), key) as car, attacker_socket(car) as attacker:  # the car rebooted: same key
         moves = record_moves(car.start())
-        # The old Hello still verifies, so the car opens a session for it; its Welcome names the session
-        # in clear, but every old command names the session before the reboot, and without the key no
-        # command can be sealed in the new one.
+        # The old Hello still verifies, so the car challenges it; its Welcome names the new car nonce in
+        # clear, but every old command names the session before the reboot, and without the key no
+        # command can answer the challenge.
         attacker.send(hello)
         live = attacker.recv(64)[p.SESSION_FIELD]
         forger = p.Session(generate_key(), live, hello[p.SESSION_FIELD])
@@ -114,7 +114,7 @@ def test_ten_thousand_forged_and_replayed_datagrams_move_a_rebooted_car_zero_tim
                 return old[:bit // 8] + bytes([old[bit // 8] ^ (1 << bit % 8)]) + old[bit // 8 + 1:]
             if kind == "downgraded":  # the old, unauthenticated format, checksum and all
                 return p.encode_command(p.Command(i % p.SEQ_MODULUS, 1023, 1023))
-            return hello  # the Hello again: answered with the same session, which no one can use
+            return hello  # the Hello again: throttled, or answered with the same challenge
 
         kinds = ("replayed", "moved", "forged", "flipped", "downgraded", "hello")
         plan = [kinds[i % len(kinds)] for i in range(10_000)]
@@ -125,8 +125,8 @@ def test_ten_thousand_forged_and_replayed_datagrams_move_a_rebooted_car_zero_tim
         # A flipped bit lands in the header (malformed, or version 1), the session (replay) or the rest (bad_mac).
         assert counters["replay"] >= sent["replayed"] and counters["bad_mac"] >= sent["moved"] + sent["forged"]
         assert counters["unauthenticated"] >= sent["downgraded"]
-        assert counters["sessions"] == 1 and counters["duplicate"] == sent["hello"]
-        # The car still obeys its paired driver, who takes over the unused session at once.
+        assert counters["sessions"] == 0 and counters["challenged"] + counters["throttled"] == 1 + sent["hello"]
+        # The car still obeys its paired driver, who answers a challenge of its own at once.
         with CarClient(format_address(car.address), key) as driver:
             driver.connect()
             drive(driver, 0.5, 3)
@@ -149,8 +149,8 @@ def test_replaying_a_rebooted_drivers_session_does_not_move_the_car(key):
         counters = dict(car.link.counters)
     old_commands = sum(d[1] == p.KIND_COMMAND_V2 for d in captured)
     assert moves and set(moves) == {(307, 307)}, f"an old command moved the car: {set(moves)}"
-    assert counters["replay"] == old_commands and counters["busy"] >= 1  # the old Hello, while driven
-    assert counters["sessions"] == 2
+    assert counters["replay"] == old_commands  # the old Hello, while driven, is challenged and never answered
+    assert counters["challenged"] + counters["throttled"] >= 2 and counters["sessions"] == 2
 
 
 @pytest.mark.parametrize("driver_key, counted", [("wrong", "bad_mac"), ("insecure", "unauthenticated")])
@@ -165,7 +165,9 @@ def test_a_driver_without_the_key_cannot_move_the_car(key, driver_key, counted):
         while car.link.counters["received"] < client.counters["sent"] + client.counters["hellos"]:
             assert time.monotonic() < deadline
             time.sleep(0.005)
-        assert not moves and car.link.counters[counted] == car.link.counters["received"] > 20
+        counters = car.link.counters
+        assert not moves and counters[counted] >= 1 and counters["received"] > 20
+        assert counters[counted] + counters["throttled"] == counters["received"]  # Hellos past the rate limit
 
 
 def test_the_driver_rides_out_a_reboot_of_the_car(key):
@@ -186,3 +188,75 @@ def test_the_driver_rides_out_a_reboot_of_the_car(key):
         client.close()
     assert moves and client.counters["sessions"] == 2
     assert counters["sessions"] == 1 and counters["replay"] >= 1  # commands of the session the reboot ended
+
+
+class HelloFlood:
+    """Replays one recorded Hello at `rate` datagrams/s from its own socket until stopped (at most `limit`)."""
+
+    def __init__(self, car: CarSimServer, hello: bytes, rate: float, limit: int = 200_000):
+        self.sock, self.hello, self.rate, self.limit = attacker_socket(car), hello, rate, limit
+        self.sent, self._stop = 0, threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        start = time.monotonic()
+        while not self._stop.is_set() and self.sent < self.limit:
+            ahead = start + self.sent / self.rate - time.monotonic()
+            if ahead > 0:
+                time.sleep(ahead)
+            try:
+                self.sock.send(self.hello)
+                self.sent += 1
+            except OSError:
+                pass  # the car's buffer is full: the flood does what it can
+
+    def __enter__(self) -> "HelloFlood":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+
+def command_applied(client: CarClient, duty: float, resend_s: float = 0.02, limit_s: float = 10.0) -> int:
+    """Send one new command and resend it until the car's reply acknowledges it; how many copies it took."""
+    seq, copies = client.send(duty, duty), 1
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        next_copy = time.monotonic() + resend_s
+        while time.monotonic() < next_copy:
+            client.poll()
+            if client.latest is not None and client.latest.ack == seq:
+                return copies
+            time.sleep(0.001)
+        client.seq = seq  # the same command again: a duplicate to the car if the first one landed
+        client.send(duty, duty)
+        copies += 1
+    raise AssertionError(f"command {seq} never applied; driver counters {dict(client.counters)}")
+
+
+def test_the_paired_driver_connects_and_keeps_control_through_a_replayed_hello_flood(key):
+    hello = capture_a_session(key)[0]
+    assert hello[1] == p.KIND_HELLO
+    with CarSimServer(config(), key) as car:
+        started = time.monotonic()
+        car.start()
+        with HelloFlood(car, hello, rate=2000) as flood:
+            while car.link.counters["received"] < 200:  # the flood is on before the driver says Hello
+                time.sleep(0.005)
+            with CarClient(format_address(car.address), key) as driver:
+                driver.connect(timeout=10)
+                session = car.link.car_nonce
+                copies = []
+                while len(copies) < 40 or (flood.sent < 3000 and len(copies) < 2000):
+                    copies.append(command_applied(driver, 0.2 + 0.01 * (len(copies) % 50)))
+            flooded = flood.sent
+        counters = dict(car.link.counters)
+        simulated_ms = (time.monotonic() - started) * SCALE * 1000
+    assert car.link.car_nonce == session and counters["sessions"] == 1  # never taken over, never starved
+    assert counters["accepted"] >= 1 + len(copies) and sum(copies) <= 2 * len(copies), copies  # as they came
+    assert flooded >= 3000 and counters["throttled"] > 2000  # the flood was real, and cost the car no hashing
+    # Challenges went out within the rate limit only (two sources: the flood and the driver).
+    assert counters["challenged"] <= 2 * (simulated_ms // fw.HELLO_INTERVAL_MS + 1)

@@ -195,3 +195,17 @@ def test_drive_refuses_an_arm_policy(car, key):
     with pytest.raises(LinkError, match="train it on a car task"):
         drive(arm_policy, env, steps=1)
     env.close()
+
+
+@pytest.mark.parametrize("option, value", [("--time-scale", "inf"), ("--time-scale", "nan"), ("--time-scale", "0"),
+                                           ("--duration", "inf"), ("--duration", "-1")])
+def test_cli_car_sim_refuses_a_time_that_is_not_finite_and_positive(cli, key_file, option, value):
+    result = CliRunner().invoke(cli, ["car-sim", "--listen", "127.0.0.1:0", option, value, "--key", str(key_file)])
+    one_line_error(result, f"{option} must be a finite number > 0, got {float(value)}")
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-4"])
+def test_cli_drive_refuses_a_time_scale_that_is_not_finite_and_positive(cli, tmp_path, key_file, value):
+    result = CliRunner().invoke(cli, ["drive", str(tmp_path), "--car", "127.0.0.1:9", "--time-scale", value,
+                                      "--key", str(key_file)])
+    one_line_error(result, f"--time-scale must be a finite number > 0, got {float(value)}")

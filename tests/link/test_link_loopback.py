@@ -15,6 +15,7 @@ from stochact.link.auth import load_key
 from stochact.link.car_server import CarSimConfig, CarSimServer
 from stochact.link.client import CarClient
 from stochact.link.faults import FaultConfig, FaultProxy
+from stochact.link.remote_env import RemoteCarEnv
 
 
 def drive_with_expert(server: CarSimServer, client: CarClient, timeout: float) -> None:
@@ -119,3 +120,28 @@ def test_silent_car_is_a_link_error(key):
 def test_unknown_car_task():
     with pytest.raises(LinkError, match="stochact/DriveStraight-v0"):
         CarSimConfig(task="stochact/Reach-v0")
+
+
+@pytest.mark.parametrize("scale", [4.0, 1e6, 1e300, sys.float_info.max])
+def test_the_watchdog_stops_the_car_at_any_time_scale(key, scale):
+    with CarSimServer(CarSimConfig(listen="127.0.0.1:0", time_scale=scale), key) as server:
+        moves, set_motors = [], server.link.set_motors
+        server.link.set_motors = lambda left, right: (moves.append((left, right)), set_motors(left, right))
+        server.start()
+        with CarClient(format_address(server.address), key) as client:
+            client.connect(timeout=10)
+            client.send(0.8, 0.8)
+            deadline = time.monotonic() + 10
+            while (not moves or moves[-1] != (0, 0) or (818, 818) not in moves) and time.monotonic() < deadline:
+                time.sleep(0.002)
+        stops = server.link.counters["watchdog_stops"]
+    assert (818, 818) in moves and moves[-1] == (0, 0) and stops >= 1, (moves[-3:], stops)
+    assert server.duties == (0, 0)
+
+
+@pytest.mark.parametrize("scale", [float("inf"), float("nan"), 0.0, -1.0])
+def test_a_time_scale_must_be_finite_and_positive(key, scale):
+    with pytest.raises(ValueError, match=f"time_scale must be a finite number > 0, got {scale}"):
+        CarSimConfig(listen="127.0.0.1:0", time_scale=scale)
+    with pytest.raises(ValueError, match="time_scale must be a finite number > 0"):
+        RemoteCarEnv("127.0.0.1:9", key, time_scale=scale)

@@ -164,6 +164,10 @@ SCENARIOS = {
     "test_the_watchdog_does_not_reopen_a_sessions_window": secure_car,
     "test_a_paired_car_refuses_version_1_and_says_why_once": secure_car,
     "test_a_forged_hello_gets_no_welcome": secure_car,
+    "test_a_replayed_hello_never_disturbs_the_session_in_control": secure_car,
+    "test_the_answer_is_sealed_over_both_nonces": secure_car,
+    "test_hellos_are_rate_limited_per_source_and_in_all": secure_car,
+    "test_unanswered_challenges_are_bounded": secure_car,
     "test_paired_firmware_drops_junk_without_crashing": secure_car,
     "test_driver_side_drops_replies_of_other_sessions_and_keys": None,
 }

@@ -1,7 +1,8 @@
 """Wire format, and the firmware's filtering and watchdog, checked without a network or a task.
 
-Version 1 (unauthenticated, `--insecure`) first, then version 2: the handshake, sealed commands and
-replies, and everything a forger or a replayer could try, straight against the firmware's `CarLink`.
+Version 1 (unauthenticated, `--insecure`) first, then version 2: the handshake and its challenge, the
+rate limit on Hellos, sealed commands and replies, and everything a forger or a replayer could try,
+straight against the firmware's `CarLink`.
 """
 
 import hashlib
@@ -87,11 +88,15 @@ def test_parse_address():
             parse_address(bad)
 
 
+DRIVER = ("127.0.0.1", 9)
+"""Where the fake socket's datagrams come from unless queued with another source."""
+
+
 class FakeSocket:
-    """A UDP socket that hands out queued datagrams and keeps what was sent."""
+    """A UDP socket that hands out queued datagrams and keeps what was sent (and to whom)."""
 
     def __init__(self):
-        self.inbox, self.sent = [], []
+        self.inbox, self.sent, self.sent_to = [], [], []
 
     def settimeout(self, _):
         pass
@@ -99,10 +104,13 @@ class FakeSocket:
     def recvfrom(self, size):
         if not self.inbox:
             raise OSError(110, "timed out")
-        return self.inbox.pop(0)[:size], ("127.0.0.1", 9)
+        item = self.inbox.pop(0)
+        data, addr = item if isinstance(item, tuple) else (item, DRIVER)
+        return data[:size], addr
 
     def sendto(self, data, addr):
         self.sent.append(data)
+        self.sent_to.append(addr)
 
 
 class FakePWM:
@@ -129,8 +137,8 @@ def car():
     return link, sock, clock
 
 
-def deliver(link, sock, data):
-    sock.inbox.append(data)
+def deliver(link, sock, data, source=DRIVER):
+    sock.inbox.append((data, source))
     link.poll(0)
     return link.left_pwm.value, link.right_pwm.value
 
@@ -217,12 +225,8 @@ def test_firmware_stays_within_micropython():
 
 # ---- version 2: authenticated ----------------------------------------------------------------
 
-OUTCOMES = ("accepted", "sessions", "oversized", "malformed", "checksum", "unauthenticated", "replay",
-            "bad_mac", "busy", "duplicate", "stale")
-
-
 def every_datagram_counted(link):
-    return sum(link.counters[name] for name in OUTCOMES) == link.counters["received"]
+    return sum(link.counters[name] for name in fw.OUTCOMES) == link.counters["received"]
 
 
 def test_v2_sizes_agree_with_the_firmware():
@@ -263,19 +267,22 @@ def secure_car():
     return link, sock, clock, key
 
 
-def handshake(link, sock, key, driver_nonce=None):
-    """Say Hello as a driver would; returns the session the car's Welcome names."""
+def handshake(link, sock, key, driver_nonce=None, source=DRIVER):
+    """Say Hello as a driver would; returns the session the car's Welcome (its challenge) names."""
     driver_nonce = driver_nonce or new_nonce()
-    sock.inbox.append(p.encode_hello(key, driver_nonce))
+    sock.inbox.append((p.encode_hello(key, driver_nonce), source))
     link.poll(0)
+    assert sock.sent_to[-1] == source, "no Welcome"
     return p.Session(key, p.decode_welcome(key, sock.sent[-1], driver_nonce), driver_nonce)
 
 
 def test_sealed_commands_move_the_car_and_replies_verify(secure_car):
     link, sock, _, key = secure_car
     session = handshake(link, sock, key)
-    assert link.counters["sessions"] == 1 and deliver(link, sock, b"") == (0, 0)
-    assert deliver(link, sock, session.seal_command(p.Command(1, 600, 500))) == (600, 500)
+    assert link.counters["challenged"] == 1 and link.counters["sessions"] == 0  # a challenge, no session yet
+    assert deliver(link, sock, b"") == (0, 0)
+    assert deliver(link, sock, session.seal_command(p.Command(1, 600, 500))) == (600, 500)  # the answer
+    assert link.counters["sessions"] == 1
     reply = session.open_sensors(sock.sent[-1])
     assert (reply.seq, reply.ack, reply.bits) == (0, 1, 0b00011000)
     assert deliver(link, sock, session.seal_command(p.Command(1, 9, 9))) == (600, 500)  # duplicate: a poll
@@ -319,10 +326,12 @@ def test_a_rebooted_car_refuses_the_captured_session(secure_car):
         deliver(link, sock, data)
     rebooted = fw.CarLink(FakeSocket(), key.secret, FakePWM(), FakePWM(), lambda: 0, clock)
     for _ in range(3):
-        for data in captured:  # the old Hello opens a new session, with a fresh nonce: the commands name the old
+        # The old Hello is challenged with a fresh nonce, then heard again only after HELLO_INTERVAL_MS;
+        # the commands name the session before the reboot, and none answers the challenge.
+        for data in captured:
             assert deliver(rebooted, rebooted.sock, data) == (0, 0)
     c = rebooted.counters
-    assert (c["accepted"], c["sessions"], c["duplicate"], c["replay"]) == (0, 1, 2, 15)
+    assert (c["accepted"], c["sessions"], c["challenged"], c["throttled"], c["replay"]) == (0, 0, 1, 2, 15)
     assert every_datagram_counted(rebooted)
 
 
@@ -331,19 +340,16 @@ def test_a_rebooted_driver_takes_over_and_its_old_session_is_dead(secure_car):
     old = handshake(link, sock, key)
     old_commands = [old.seal_command(p.Command(s, 800, 800)) for s in range(1, 4)]
     deliver(link, sock, old_commands[0])
-    # While a driver is in control, another Hello (a replay, or a second driver) cannot cut it off.
-    sock.inbox.append(p.encode_hello(key, new_nonce()))
-    link.poll(0)
-    assert link.counters["busy"] == 1 and deliver(link, sock, old_commands[1]) == (800, 800)
-    # The driver reboots; once the car's watchdog has stopped the motors, its new Hello is answered.
-    clock.ms += fw.WATCHDOG_MS
-    link.poll(0)
-    new = handshake(link, sock, key)
-    assert new.car_nonce != old.car_nonce and link.counters["sessions"] == 2
+    # The driver reboots and says Hello from a new port: challenged, and the old session goes on meanwhile.
+    clock.ms += fw.HELLO_INTERVAL_MS
+    new = handshake(link, sock, key, source=("127.0.0.1", 10))
+    assert new.car_nonce != old.car_nonce and deliver(link, sock, old_commands[1]) == (800, 800)
+    # Its first command answers the challenge: the new session replaces the old one, whose commands are dead.
+    assert deliver(link, sock, new.seal_command(p.Command(0, 300, 300)), ("127.0.0.1", 10)) == (300, 300)
+    assert link.counters["sessions"] == 2
     for data in old_commands:
-        assert deliver(link, sock, data) == (0, 0)
-    assert link.counters["replay"] == 3
-    assert deliver(link, sock, new.seal_command(p.Command(0, 300, 300))) == (300, 300)
+        assert deliver(link, sock, data) == (300, 300)
+    assert link.counters["replay"] == 3 and every_datagram_counted(link)
 
 
 def test_the_watchdog_does_not_reopen_a_sessions_window(secure_car):
@@ -374,7 +380,82 @@ def test_a_forged_hello_gets_no_welcome(secure_car):
     link, sock, _, _ = secure_car
     sock.inbox.append(p.encode_hello(generate_key(), new_nonce()))
     link.poll(0)
-    assert link.counters["bad_mac"] == 1 and link.car_nonce is None and not sock.sent
+    assert link.counters["bad_mac"] == 1 and link.car_nonce is None and not link.challenges and not sock.sent
+
+
+def test_a_replayed_hello_never_disturbs_the_session_in_control(secure_car):
+    link, sock, clock, key = secure_car
+    recorded = p.encode_hello(key, new_nonce())  # an earlier session's Hello, recorded off the air
+    session = handshake(link, sock, key)
+    own_hello = p.encode_hello(key, session.driver_nonce)  # and this session's own
+    deliver(link, sock, session.seal_command(p.Command(0, 1, 1)))  # the answer: the session is in control
+    for seq in range(1, 200):
+        clock.ms += 20  # 50 commands a second, each between two replayed Hellos from other sockets
+        deliver(link, sock, recorded, ("10.0.0.66", 4000 + seq % 3))
+        assert deliver(link, sock, session.seal_command(p.Command(seq, 100 + seq, 500))) == (100 + seq, 500)
+        assert sock.sent_to[-1] == DRIVER and session.open_sensors(sock.sent[-1]).ack == seq
+        deliver(link, sock, own_hello, ("10.0.0.66", 5000))
+    c = link.counters
+    assert (c["accepted"], c["sessions"]) == (1 + 199, 1) and link.car_nonce == session.car_nonce
+    # The replays were challenged now and then, within the rate limit (4 sources); nobody answered one.
+    assert 2 <= c["challenged"] <= 4 * (199 * 20 // fw.HELLO_INTERVAL_MS + 1) and c["throttled"] >= 199
+    assert every_datagram_counted(link)
+
+
+def test_the_answer_is_sealed_over_both_nonces(secure_car):
+    link, sock, clock, key = secure_car
+    first = handshake(link, sock, key)
+    deliver(link, sock, first.seal_command(p.Command(1, 600, 600)))
+    clock.ms += fw.HELLO_INTERVAL_MS
+    challenge = handshake(link, sock, key)  # answered below only by people without its driver nonce or key
+    wrong = [p.Session(key, challenge.car_nonce, new_nonce()),  # a replayer's guess at the driver nonce
+             p.Session(generate_key(), challenge.car_nonce, challenge.driver_nonce)]  # a forger's key
+    for session in wrong:
+        assert deliver(link, sock, session.seal_command(p.Command(2, 1023, 1023))) == (600, 600)
+    assert link.counters["bad_mac"] == 2 and link.counters["sessions"] == 1 and link.car_nonce == first.car_nonce
+    assert deliver(link, sock, challenge.seal_command(p.Command(2, 50, 60))) == (50, 60)
+    assert link.counters["sessions"] == 2 and link.car_nonce == challenge.car_nonce
+
+
+def test_hellos_are_rate_limited_per_source_and_in_all(secure_car):
+    link, sock, clock, key = secure_car
+    hashed = []
+    tag = link.mac.tag
+    link.mac.tag = lambda message: hashed.append(message) or tag(message)
+    recorded = p.encode_hello(key, new_nonce())
+    # One source: heard once per HELLO_INTERVAL_MS, whatever it sends in between, and the same challenge
+    # each time (a driver whose Welcome was lost gets it again).
+    for ms in range(0, 3 * fw.HELLO_INTERVAL_MS):
+        clock.ms += 1
+        deliver(link, sock, recorded, ("10.0.0.66", 4000))
+    assert link.counters["challenged"] == 3 and link.counters["throttled"] == 3 * fw.HELLO_INTERVAL_MS - 3
+    assert len(hashed) == 3 + 1 and len(set(sock.sent)) == 1  # three checks, one Welcome sealed once
+    # Many sources (one recorded Hello from each of many ports): HELLO_BURST per interval in all.
+    clock.ms += fw.HELLO_INTERVAL_MS
+    for port in range(100):
+        deliver(link, sock, recorded, ("10.0.0.66", 5000 + port))
+    assert link.counters["challenged"] == 3 + fw.HELLO_BURST
+    assert len(link.hello_sources) <= fw.HELLO_BURST and len(link.challenges) == 1
+    # The paired driver's own Hello is heard within an interval of any such flood from one source.
+    clock.ms += fw.HELLO_INTERVAL_MS
+    for ms in range(fw.HELLO_INTERVAL_MS):
+        clock.ms += 1
+        deliver(link, sock, recorded, ("10.0.0.66", 4000))
+    session = handshake(link, sock, key)
+    assert deliver(link, sock, session.seal_command(p.Command(0, 700, 700))) == (700, 700)
+    assert link.counters["sessions"] == 1 and every_datagram_counted(link)
+
+
+def test_unanswered_challenges_are_bounded(secure_car):
+    link, sock, clock, key = secure_car
+    sessions = []
+    for n in range(fw.CHALLENGES + 3):
+        clock.ms += fw.HELLO_INTERVAL_MS
+        sessions.append(handshake(link, sock, key))
+    assert len(link.challenges) == fw.CHALLENGES
+    assert deliver(link, sock, sessions[0].seal_command(p.Command(0, 1, 1))) == (0, 0)  # forgotten: replay
+    assert deliver(link, sock, sessions[-1].seal_command(p.Command(0, 2, 2))) == (2, 2)
+    assert link.counters["replay"] == 1 and link.counters["sessions"] == 1
 
 
 def test_paired_firmware_drops_junk_without_crashing(secure_car):
@@ -452,5 +533,5 @@ def test_firmware_runs_under_micropython(tmp_path):
     assert result.returncode == 0 and len(lines) == 6, result.stdout + result.stderr[-2000:]
     for size, line in zip((0, 32, 65, 200), lines):
         assert line == hmac.new(bytes(range(size)), b"stochact" * size, hashlib.sha256).hexdigest()
-    assert lines[4] == "sessions"
+    assert lines[4] == "challenged"
     assert p.decode_welcome(key, bytes.fromhex(lines[5]), driver_nonce) == b"N" * 8

@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from stochact.teleop import window
+from stochact.teleop import DisplayError
 
 
 @pytest.fixture
@@ -51,3 +52,42 @@ def test_no_working_backend_leaves_mujoco_to_name_the_problem(environ):
 def test_the_probe_renders_with_a_real_backend_and_rejects_a_bad_one():
     assert window.renders("egl")  # headless EGL, as the rest of the suite renders
     assert not window.renders("no-such-backend")
+
+
+@pytest.mark.parametrize("settings, message", [
+    ({}, "none of DISPLAY, WAYLAND_DISPLAY or SDL_VIDEODRIVER is set"),
+    ({"SDL_VIDEODRIVER": "x11"}, "SDL_VIDEODRIVER=x11: SDL says"),  # asked for X11, and there is none
+    ({"DISPLAY": ":77"}, "DISPLAY=:77: SDL reached no desktop there and fell back"),  # no X server at :77
+])
+def test_no_window_is_one_line_naming_the_cause_and_the_fix(environ, settings, message):
+    environ.delenv("SDL_VIDEODRIVER", raising=False)
+    for name, value in settings.items():
+        environ.setenv(name, value)
+    with pytest.raises(DisplayError, match=message) as err:
+        window.open_display()
+    assert "SDL_VIDEODRIVER=dummy" in str(err.value) and "\n" not in str(err.value)
+    assert not window.pygame.display.get_init()
+
+
+def test_a_headless_driver_chosen_by_hand_is_obeyed(environ):
+    environ.setenv("SDL_VIDEODRIVER", "dummy")
+    try:
+        assert window.open_display() == "dummy"
+    finally:
+        window.pygame.display.quit()
+
+
+def test_cli_teleop_without_a_display_fails_at_once(environ, tmp_path):
+    import typer
+    from typer.testing import CliRunner
+
+    from stochact.link.cli import register
+
+    environ.delenv("SDL_VIDEODRIVER", raising=False)
+    app = typer.Typer()
+    register(app)
+    out = tmp_path / "demos.hdf5"
+    result = CliRunner().invoke(app, ["teleop", "stochact/DriveStraight-v0", "--out", str(out), "--input", "keyboard"])
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    assert result.output.strip().splitlines() == [result.output.strip()] and "no display" in result.output
+    assert not out.exists()

@@ -6,6 +6,7 @@ otherwise, and only a driver holding the car's pairing key can move it unless to
 
 from __future__ import annotations
 
+import math
 import threading
 from typing import Self
 
@@ -24,6 +25,14 @@ def parse_address(text: str) -> tuple[str, int]:
 
 def format_address(address: tuple[str, int]) -> str:
     return f"{address[0]}:{address[1]}"
+
+
+def check_positive(name: str, value: float) -> float:
+    """`value` if it is a finite number > 0; else ValueError naming `name` (NaN and inf are refused:
+    an infinite time scale or timeout would switch the watchdog or a wait off)."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return value
 
 
 class BackgroundService:
@@ -66,4 +75,4 @@ class BackgroundService:
         self.close()
 
 
-__all__ = ["BackgroundService", "LinkError", "format_address", "parse_address"]
+__all__ = ["BackgroundService", "LinkError", "check_positive", "format_address", "parse_address"]

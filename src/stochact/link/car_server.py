@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from stochact.link import BackgroundService, LinkError, parse_address
+from stochact.link import BackgroundService, LinkError, check_positive, parse_address
 from stochact.link.auth import CarKey
 from stochact.link.firmware import main as firmware
 from stochact.link.protocol import PWM_MAX
@@ -37,7 +37,7 @@ class CarSimConfig:
     seed: int | None = 0
     """Seed of the first episode (the car's motor mismatch and start); later episodes follow from it."""
     time_scale: float = 1.0
-    """Simulated seconds per wall-clock second. 1 is real time; tests run faster."""
+    """Simulated seconds per wall-clock second: finite and > 0. 1 is real time; tests run faster."""
     watchdog_s: float = 0.5
     """Motors stop when no valid command has arrived for this long (simulated seconds)."""
     render: bool = False
@@ -47,10 +47,8 @@ class CarSimConfig:
         if self.task not in CAR_TASKS:
             raise LinkError(f"unknown car task {self.task!r}; car tasks: {', '.join(CAR_TASKS)}")
         parse_address(self.listen)  # fail early on a malformed address
-        if not self.time_scale > 0:
-            raise LinkError(f"time_scale must be > 0, got {self.time_scale}")
-        if not self.watchdog_s > 0:
-            raise LinkError(f"watchdog_s must be > 0 s, got {self.watchdog_s}")
+        check_positive("time_scale", self.time_scale)
+        check_positive("watchdog_s", self.watchdog_s)
 
 
 class SimMotor:
@@ -104,7 +102,10 @@ class CarSimServer(BackgroundService):
         self.lock = threading.Lock()
         """Held while the task steps; a test's scripted 'person watching the car' reads state under it."""
         self.episodes: list[EpisodeRecord] = []
-        self._t0 = time.monotonic()
+        self._t0_ns = time.monotonic_ns()
+        # The simulated clock is whole milliseconds, exact at any scale: a float clock would overflow to
+        # inf, or stop telling 500 ms apart, at a large enough one, and then the watchdog never fires.
+        self._scale_ratio = float(config.time_scale).as_integer_ratio()
         self.left = SimMotor(time.monotonic)
         self.right = SimMotor(time.monotonic)
         self._bits = 0
@@ -116,8 +117,9 @@ class CarSimServer(BackgroundService):
             self._sim_ms, watchdog_ms=config.watchdog_s * 1000,
         )
 
-    def _sim_ms(self) -> float:
-        return (time.monotonic() - self._t0) * self.config.time_scale * 1000.0
+    def _sim_ms(self) -> int:
+        numerator, denominator = self._scale_ratio
+        return (time.monotonic_ns() - self._t0_ns) * numerator // (denominator * 1_000_000)
 
     def _reset_episode(self) -> None:
         obs, _ = self.env.reset(seed=self._next_seed)
@@ -155,11 +157,13 @@ class CarSimServer(BackgroundService):
         wall_step = self.step_s / self.config.time_scale
         end = None if duration is None else time.monotonic() + duration
         next_step = time.monotonic() + wall_step
-        max_wait = wall_step / 4  # so close() is noticed promptly
+        max_wait = min(wall_step / 4, 0.05)  # so close() is noticed promptly
         while not self._stop.is_set() and (end is None or time.monotonic() < end):
             wait = min(next_step - time.monotonic(), max_wait)
             if not self.link.stopped:  # wake at the watchdog's deadline, so it fires on time
-                due_ms = self.link.last_valid_ms + self.link.watchdog_ms - self._sim_ms()
+                # Integer sim ms, compared before any float arithmetic: exact however large they grow.
+                since_ms = self._sim_ms() - self.link.last_valid_ms
+                due_ms = self.link.watchdog_ms - since_ms if since_ms < self.link.watchdog_ms else 0
                 wait = min(wait, due_ms / 1000 / self.config.time_scale)
             self.link.poll(max(0.0, wait) * 1000)
             now = time.monotonic()

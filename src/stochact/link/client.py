@@ -35,7 +35,7 @@ class CarClient:
     """Sends (left, right) PWM in [0, 1] with increasing sequence numbers; keeps the newest sensor reply.
 
     `key` is the car's pairing key: the client says Hello, and seals every command in the session the
-    car answers with. None speaks the unauthenticated version 1, for a bench test. Replies are read
+    car's Welcome names; the first one, sent at once, answers the car's challenge. None speaks the unauthenticated version 1, for a bench test. Replies are read
     without blocking: `latest` is the newest reading ever received, and `poll()` drains what has
     arrived, dropping (and counting) forged, late, duplicated and corrupt replies.
     """
@@ -58,6 +58,7 @@ class CarClient:
         self._hello_nonce: bytes | None = None  # the Hello still waiting for its Welcome
         self._seq_limit = SEQ_MODULUS if key is None else SESSION_SEQ_LIMIT
         self.seq = first_seq % self._seq_limit
+        self._last: Command | None = None  # the newest command, resent to answer a Welcome
         self.latest: Sensors | None = None
         self.latest_at: float | None = None  # when `latest` arrived (time.monotonic())
         self._reply_seq: int | None = None  # the car's reply counter, restarted by each session
@@ -84,20 +85,22 @@ class CarClient:
         in, so only the Hello goes out.
         """
         seq = self.seq
-        command = Command(seq, pwm_to_duty(left), pwm_to_duty(right))
+        command = self._last = Command(seq, pwm_to_duty(left), pwm_to_duty(right))
         if self.key is None:
             self._transmit(encode_command(command), "sent")
         elif self.session is not None:
             self._transmit(self.session.seal_command(command), "sent")
         if self.key is not None and self._car_silent():
-            # After the command: if the car is alive it applies the command and answers "busy" to this.
+            # After the command: a car that is alive applies it, and its Welcome to this changes nothing
+            # unless answered.
             self._hello_nonce = self._hello_nonce or new_nonce()
             self._transmit(encode_hello(self.key, self._hello_nonce), "hellos")
         self.seq = (seq + 1) % self._seq_limit
         return seq
 
     def _welcome(self, data: bytes) -> None:
-        """Start the session a Welcome to our pending Hello names."""
+        """Start the session a Welcome to our pending Hello names, and answer its challenge at once with
+        the newest command sealed in it (the car applies it, and replies in the new session)."""
         expected = self._hello_nonce or (self.session.driver_nonce if self.session else None)
         if expected is None:
             raise DecodeError(DropReason.REPLAY, "a welcome with no hello of ours")
@@ -107,6 +110,8 @@ class CarClient:
         self.session = Session(self.key, car_nonce, self._hello_nonce)
         self._hello_nonce, self._reply_seq, self._heard_at = None, None, time.monotonic()
         self.counters["sessions"] += 1
+        if self._last is not None:
+            self._transmit(self.session.seal_command(self._last), "answers")
 
     def _open(self, data: bytes) -> Sensors | None:
         """The reading a datagram holds (None for a Welcome); DecodeError if it is to be dropped."""

@@ -1,7 +1,9 @@
 """The car's UDP wire format (driver side). The byte layout is documented in docs/car-protocol.md.
 
 Version 2, the default, is authenticated: a handshake agrees a session, then every datagram names the
-session (the car's nonce) and ends in a tag, HMAC-SHA256 truncated to 16 bytes (`stochact.link.auth`):
+session (the car's nonce) and ends in a tag, HMAC-SHA256 truncated to 16 bytes (`stochact.link.auth`).
+The car's Welcome is a challenge: the session starts when the driver's first command sealed in it (a
+tag over both nonces) reaches the car.
 
     Hello    (driver -> car, 26 bytes): 0x5A | 0x21 | driver nonce 8 | tag 16
     Welcome  (car -> driver, 34 bytes): 0x5A | 0x22 | car nonce 8 | driver nonce 8 | tag 16
@@ -77,7 +79,7 @@ class DropReason(enum.Enum):
     UNAUTHENTICATED = "unauthenticated"  # a version-1 datagram where version 2 is spoken
     REPLAY = "replay"  # names a session other than the current one: a capture from before a reboot
     BAD_MAC = "bad_mac"  # forged, sealed with another key, or damaged on the way
-    BUSY = "busy"  # a hello while another driver's session is live (the car only)
+    THROTTLED = "throttled"  # a hello beyond the car's rate limit (the car only)
     DUPLICATE = "duplicate"
     STALE = "stale"  # older than one already used: late or reordered
 
@@ -192,7 +194,7 @@ def classify_seq(seq: int, last: int | None, wraps: bool = True) -> DropReason |
 
 
 def encode_hello(key: CarKey, driver_nonce: bytes) -> bytes:
-    """The driver's opening: the car answers a valid one with a Welcome naming a fresh session."""
+    """The driver's opening: the car answers a valid one with a Welcome, its challenge."""
     body = _HELLO.pack(MAGIC, KIND_HELLO, driver_nonce)
     return body + key.tag(body)
 
@@ -209,7 +211,8 @@ def _check_sealed(data: bytes, size: int, kind: int) -> None:
 
 
 def decode_welcome(key: CarKey, data: bytes, driver_nonce: bytes) -> bytes:
-    """The car's nonce from its Welcome to our Hello with `driver_nonce`."""
+    """The car's fresh nonce from its Welcome to our Hello with `driver_nonce`: a command sealed with it
+    answers the challenge and opens the session."""
     _check_sealed(data, WELCOME_SIZE, KIND_WELCOME)
     if not key.verify(data[:-TAG_SIZE], data[-TAG_SIZE:]):
         raise DecodeError(DropReason.BAD_MAC, "welcome tag does not verify with this key")

@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from stochact.link import LinkError
+from stochact.link import LinkError, check_positive
 from stochact.link.auth import CarKey
 from stochact.link.car_server import CAR_TASKS
 from stochact.link.client import CarClient
@@ -34,9 +34,10 @@ class RemoteCarEnv(gymnasium.Env):
                  render_mode: str | None = None, connect_timeout: float = 2.0, reply_timeout: float = 0.03,
                  time_scale: float = 1.0):
         """`time_scale` > 1 runs the control loop faster than real time, for a car-sim started with the
-        same `--time-scale`; a real car needs 1."""
-        if not time_scale > 0:
-            raise ValueError(f"time_scale must be > 0, got {time_scale}")
+        same `--time-scale`; a real car needs 1. It and both timeouts must be finite and > 0."""
+        for name, value in (("time_scale", time_scale), ("connect_timeout", connect_timeout),
+                            ("reply_timeout", reply_timeout)):
+            check_positive(name, value)
         if task not in CAR_TASKS:
             raise LinkError(f"unknown car task {task!r}; car tasks: {', '.join(CAR_TASKS)}")
         if render_mode not in (None, "rgb_array"):

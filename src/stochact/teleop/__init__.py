@@ -14,4 +14,8 @@ class InputError(RuntimeError):
     """An input device that cannot be used (unknown name, no controller plugged in)."""
 
 
-__all__ = ["InputError"]
+class DisplayError(RuntimeError):
+    """No window can be shown (no desktop, or SDL cannot open it); the message names the cause and the fix."""
+
+
+__all__ = ["DisplayError", "InputError"]

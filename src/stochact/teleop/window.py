@@ -16,6 +16,8 @@ import sys
 import numpy as np
 import pygame
 
+from stochact.teleop import DisplayError
+
 GL_BACKENDS = ("egl", "glfw", "osmesa")
 """MuJoCo GL backends tried, in order, on a desktop when MUJOCO_GL is not set: EGL (as headless runs),
 GLFW (GLX on X11), OSMesa (software). The first that renders a frame is used."""
@@ -24,9 +26,42 @@ _PROBE = "import mujoco; mujoco.Renderer(mujoco.MjModel.from_xml_string('<mujoco
 PROBE_TIMEOUT_S = 20.0
 
 
+DISPLAY_VARIABLES = ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")
+HEADLESS_DRIVERS = ("dummy", "offscreen")
+"""SDL video drivers that show nothing: used when asked for by hand (tests), refused as a fallback."""
+_NO_WINDOW_FIX = ("run it on a desktop (or over `ssh -X`), or set SDL_VIDEODRIVER=dummy to run it "
+                  "without a window (scripted input, tests)")
+
+
 def has_display() -> bool:
     """Whether a desktop is there to show a window (X11 or Wayland)."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def open_display() -> str:
+    """Initialise pygame's display and return SDL's video driver, or raise DisplayError in one line.
+
+    Without a desktop SDL falls back to an invisible offscreen window, and a session would then wait
+    silently for keys nobody can press; so that fallback is refused, and so is a failing init. A
+    driver chosen by hand (SDL_VIDEODRIVER=dummy) is obeyed. Safe to call again.
+    """
+    chosen = os.environ.get("SDL_VIDEODRIVER")
+    if not has_display() and not chosen:
+        raise DisplayError(f"no display for the window: none of DISPLAY, WAYLAND_DISPLAY or SDL_VIDEODRIVER "
+                           f"is set; {_NO_WINDOW_FIX}")
+    settings = ", ".join(f"{name}={os.environ[name]}" for name in DISPLAY_VARIABLES if os.environ.get(name))
+    try:
+        pygame.display.init()
+    except pygame.error as err:
+        raise DisplayError(f"cannot open a window with {settings}: SDL says {str(err).strip()!r}; is the "
+                           f"desktop running and reachable? Otherwise {_NO_WINDOW_FIX}") from None
+    driver = pygame.display.get_driver()
+    if not chosen and driver in HEADLESS_DRIVERS:
+        pygame.display.quit()
+        raise DisplayError(f"cannot open a window with {settings}: SDL reached no desktop there and fell back "
+                           f"to {driver!r}, which shows nothing; is the desktop running and reachable? "
+                           f"Otherwise {_NO_WINDOW_FIX}")
+    return driver
 
 
 def prepare_display() -> str | None:
@@ -68,7 +103,7 @@ class CarSimWindow:
 
     def __enter__(self) -> CarSimWindow:
         prepare_display()
-        pygame.display.init()
+        open_display()
         self.clock = pygame.time.Clock()
         return self
 

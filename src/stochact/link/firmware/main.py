@@ -3,7 +3,9 @@
 It takes motor commands over UDP (docs/car-protocol.md), drives the two motor PWM pins, and answers
 each well-formed command with the photosensor bits. Safety lives here, on the car, because the
 network cannot be trusted: only commands sealed with the pairing key (`car.key` on the board) in the
-current session move the motors; motors stop when no valid command has arrived for WATCHDOG_MS;
+current session move the motors; a session changes only when a driver answers the car's fresh
+challenge, and new-session attempts are rate-limited, so a replayed Hello cannot take over or lock out
+the driver in control; motors stop when no valid command has arrived for WATCHDOG_MS;
 duplicated, late and reordered datagrams are dropped by sequence number; forged, replayed,
 malformed, oversized and corrupted ones are dropped and counted, and nothing a datagram holds can
 raise out of the loop.
@@ -49,11 +51,16 @@ COMMAND_V2_SIZE = 2 + NONCE_SIZE + 8 + TAG_SIZE
 MAX_DATAGRAM = 64
 FLAG_WATCHDOG = 0x01
 WATCHDOG_MS = 500
+HELLO_INTERVAL_MS = 200  # one Hello per source is heard per interval...
+HELLO_BURST = 4  # ...and this many from all sources together
+CHALLENGES = 8  # unanswered Welcomes kept; the oldest is forgotten first
 SEQ_MODULUS = 65536
 KEY_FILE = "car.key"
 
-COUNTERS = ("received", "accepted", "sessions", "oversized", "malformed", "checksum", "unauthenticated",
-            "replay", "bad_mac", "busy", "duplicate", "stale", "replies", "watchdog_stops")
+# Every received datagram lands in exactly one of OUTCOMES; the other counters count events.
+OUTCOMES = ("accepted", "challenged", "throttled", "oversized", "malformed", "checksum", "unauthenticated",
+            "replay", "bad_mac", "duplicate", "stale")
+COUNTERS = ("received",) + OUTCOMES + ("sessions", "replies", "watchdog_stops")
 ANSWERED = ("accepted", "duplicate", "stale")
 REFUSED_V1 = ("refused an unauthenticated (version 1) datagram: this car takes only commands sealed with "
               "its pairing key; pair the driver with `stochact car-pair` (docs/car-protocol.md)")
@@ -121,9 +128,12 @@ class CarLink:
     """The car's side of the link: one datagram at a time, watchdog checked on every poll.
 
     `key` is the pairing key (bytes); None speaks the unauthenticated version 1, for a bench test.
-    With a key, a session starts when a sealed Hello arrives while the motors are stopped: the car
-    draws a fresh nonce, which every command must then name and be sealed over, so nothing captured
-    before (a reboot of the car draws a new nonce; a rebooted driver says Hello again) moves it.
+    With a key, a sealed Hello is answered with a Welcome naming a fresh car nonce: a challenge, which
+    changes nothing yet. The first command that names that nonce and is sealed over both nonces answers
+    it, and only then does the new session replace the old one. Anyone can replay a recorded Hello, but
+    without the key no one can answer the fresh challenge; and Hellos are heard at most once per
+    HELLO_INTERVAL_MS per source and HELLO_BURST times per interval in all, so a flood of them costs
+    the car no hashing and cannot crowd out the paired driver's own Hello.
     """
 
     def __init__(self, sock, key, left_pwm, right_pwm, read_sensors, ticks_ms, ticks_diff=None,
@@ -140,8 +150,12 @@ class CarLink:
         self.counters = {}
         for name in COUNTERS:
             self.counters[name] = 0
-        self.car_nonce = None  # the session: None until a Hello (and always, without a key)
+        self.car_nonce = None  # the session: None until a challenge is answered (and always, without a key)
         self.driver_nonce = None
+        self.challenges = []  # unanswered: (driver nonce, car nonce, Welcome datagram), oldest first
+        self.hello_sources = {}  # source address -> ticks of its last Hello heard
+        self.hello_times = [None] * HELLO_BURST  # ticks of the last HELLO_BURST Hellos heard, a ring
+        self.hello_next = 0
         self.last_seq = None  # None: accept any sequence number (a new session; v1 also after the watchdog)
         self.last_valid_ms = None
         self.reply_seq = 0
@@ -201,15 +215,24 @@ class CarLink:
         if kind != KIND_COMMAND_V2 or len(data) != COMMAND_V2_SIZE:
             return "malformed"
         # The session is checked before the tag, so junk aimed at the car costs it no hashing.
-        if self.car_nonce is None or data[2:2 + NONCE_SIZE] != self.car_nonce:
-            return "replay"
+        car_nonce = data[2:2 + NONCE_SIZE]
+        challenge = None
+        if car_nonce == self.car_nonce:
+            driver_nonce = self.driver_nonce
+        else:
+            challenge = self._challenge_naming(car_nonce)
+            if challenge is None:
+                return "replay"
+            driver_nonce = challenge[0]
         body = data[:-TAG_SIZE]
-        if not same_bytes(self.mac.tag(self.driver_nonce + body), data[-TAG_SIZE:]):
+        if not same_bytes(self.mac.tag(driver_nonce + body), data[-TAG_SIZE:]):
             return "bad_mac"
         seq, left, right = struct.unpack("<IHH", body[2 + NONCE_SIZE:])
         if left > PWM_MAX or right > PWM_MAX:
             return "malformed"
-        if self.last_seq is not None:  # plain order: a session's numbers never wrap
+        if challenge is not None:
+            self._start_session(challenge)  # the challenge is answered: this command opens the session
+        elif self.last_seq is not None:  # plain order: a session's numbers never wrap
             if seq == self.last_seq:
                 return "duplicate"
             if seq < self.last_seq:
@@ -217,24 +240,61 @@ class CarLink:
         return self._apply(seq, left, right)
 
     def _hello(self, data, addr):
+        """Answer a sealed Hello with a challenge; the session in control is left as it is."""
         if len(data) != HELLO_SIZE:
             return "malformed"
+        if self._throttled(addr, self.ticks_ms()):  # before the tag: a flood costs no hashing
+            return "throttled"
         if not same_bytes(self.mac.tag(data[:-TAG_SIZE]), data[-TAG_SIZE:]):
             return "bad_mac"
         driver_nonce = data[2:2 + NONCE_SIZE]
-        if driver_nonce == self.driver_nonce:
-            verdict = "duplicate"  # our Welcome was lost: say it again, same session
-        elif not self.stopped:
-            return "busy"  # a driver is in control; a replayed or second Hello must not cut it off
-        else:
-            self.car_nonce = self.random_bytes(NONCE_SIZE)
-            self.driver_nonce = driver_nonce
-            self.last_seq = None
-            self.reply_seq = 0
-            verdict = "sessions"
-        body = struct.pack("<BB", MAGIC, KIND_WELCOME) + self.car_nonce + self.driver_nonce
-        self._send(body + self.mac.tag(body), addr)
-        return verdict
+        welcome = None
+        for challenge in self.challenges:
+            if challenge[0] == driver_nonce:
+                welcome = challenge[2]  # our Welcome was lost: the same challenge again
+        if welcome is None:
+            car_nonce = self.random_bytes(NONCE_SIZE)
+            body = struct.pack("<BB", MAGIC, KIND_WELCOME) + car_nonce + driver_nonce
+            welcome = body + self.mac.tag(body)
+            if len(self.challenges) >= CHALLENGES:
+                self.challenges.pop(0)
+            self.challenges.append((driver_nonce, car_nonce, welcome))
+        self._send(welcome, addr)
+        return "challenged"
+
+    def _throttled(self, addr, now):
+        """Whether a Hello from `addr` comes too soon after its last one, or after too many from anyone.
+
+        Times older than the interval, or from the far side of a wrap of the tick counter, have expired.
+        """
+        last = self.hello_sources.get(addr)
+        if last is not None and 0 <= self.ticks_diff(now, last) < HELLO_INTERVAL_MS:
+            return True
+        oldest = self.hello_times[self.hello_next]
+        if oldest is not None and 0 <= self.ticks_diff(now, oldest) < HELLO_INTERVAL_MS:
+            return True
+        self.hello_times[self.hello_next] = now
+        self.hello_next = (self.hello_next + 1) % HELLO_BURST
+        if addr not in self.hello_sources and len(self.hello_sources) >= HELLO_BURST:
+            # At most HELLO_BURST - 1 other sources were heard within the interval: forget the rest.
+            for source in list(self.hello_sources):
+                if not 0 <= self.ticks_diff(now, self.hello_sources[source]) < HELLO_INTERVAL_MS:
+                    del self.hello_sources[source]
+        self.hello_sources[addr] = now
+        return False
+
+    def _challenge_naming(self, car_nonce):
+        for challenge in self.challenges:
+            if challenge[1] == car_nonce:
+                return challenge
+        return None
+
+    def _start_session(self, challenge):
+        self.challenges.remove(challenge)
+        self.driver_nonce, self.car_nonce = challenge[0], challenge[1]
+        self.last_seq = None
+        self.reply_seq = 0
+        self.counters["sessions"] += 1
 
     def _apply(self, seq, left, right):
         self.last_seq = seq
