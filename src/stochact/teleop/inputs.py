@@ -27,6 +27,7 @@ class Command(enum.Enum):
     START_FINISH = "start/finish"  # start an episode; during one, end and save it; after one, save it
     DISCARD = "discard"  # throw the current take away
     REDO = "redo"  # throw it away and retake the same episode (same seed)
+    EMERGENCY_STOP = "emergency stop"  # stop a real arm now (queued moves dropped) and throw the take away
     QUIT = "quit"
 
 
@@ -81,6 +82,7 @@ _KEY_COMMANDS = {
     pygame.K_KP_ENTER: Command.START_FINISH,
     pygame.K_BACKSPACE: Command.DISCARD,
     pygame.K_r: Command.REDO,
+    pygame.K_x: Command.EMERGENCY_STOP,
     pygame.K_ESCAPE: Command.QUIT,
 }
 
@@ -125,7 +127,7 @@ class KeyboardInput(InputSource):
     help = {
         "arm": ("Arrows: move the tool in the picture", "W / S: raise / lower it", "Space: close / open the gripper"),
         "car": ("Up: drive   Left / Right: turn that way", "- / =: throttle   [ / ]: trim"),
-        "episode": ("Enter: start / save   Backspace: discard", "R: redo the same episode   Esc: quit"),
+        "episode": ("Enter: start / save   Backspace: discard", "R: redo the same episode   Esc: quit", "X: emergency stop (a real arm)"),
     }
 
     def __init__(self, car: KeyboardCar | None = None, key_state=pygame.key.get_pressed):
@@ -163,6 +165,7 @@ class GamepadLayout:
     right_trigger: int = 5
     button_a: int = 0  # gripper
     button_b: int = 1  # discard
+    button_x: int = 2  # emergency stop
     button_y: int = 3  # redo
     bumper_left: int = 4  # z down
     bumper_right: int = 5  # z up
@@ -178,7 +181,7 @@ class GamepadInput(InputSource):
         "arm": ("Left stick: move the tool in the picture", "RB / LB or right stick: raise / lower it",
                 "A: close / open the gripper"),
         "car": ("Left / right trigger: left / right motor",),
-        "episode": ("Start: start / save   B: discard", "Y: redo the same episode   Back: quit"),
+        "episode": ("Start: start / save   B: discard", "Y: redo the same episode   Back: quit", "X: emergency stop (a real arm)"),
     }
 
     def __init__(self, index: int = 0, layout: GamepadLayout = GamepadLayout(), joystick=None):
@@ -205,7 +208,7 @@ class GamepadInput(InputSource):
     def read(self, events: Sequence[pygame.event.Event]) -> Controls:
         lay, js = self.layout, self.joystick
         buttons = {lay.button_start: Command.START_FINISH, lay.button_b: Command.DISCARD,
-                   lay.button_y: Command.REDO, lay.button_back: Command.QUIT}
+                   lay.button_y: Command.REDO, lay.button_x: Command.EMERGENCY_STOP, lay.button_back: Command.QUIT}
         commands, toggle = [], False
         for event in events:
             if event.type == pygame.JOYBUTTONDOWN and event.instance_id == js.get_instance_id():
@@ -251,7 +254,11 @@ class CarMapper:
 
 def picture_axes(env: gymnasium.Env, camera: str = "top") -> np.ndarray:
     """(2, 2) integer matrix whose columns are the world (x, y) grid directions that point right and up
-    in a reset arm task's picture, read from its camera (the top camera looks straight down)."""
+    in a reset arm task's picture, read from its camera (the top camera looks straight down). A real arm's env
+    carries them from its calibration (`picture_axes`), since no simulated camera knows where a webcam points."""
+    calibrated = getattr(env.unwrapped, "picture_axes", None)
+    if calibrated is not None:
+        return np.asarray(calibrated, dtype=np.int64)
     axes = env.unwrapped.data.camera(camera).xmat.reshape(3, 3)[:2, :2]  # columns: the image's right, up
     return np.rint(axes).astype(np.int64)
 

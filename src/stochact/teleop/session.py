@@ -18,7 +18,7 @@ import pygame
 
 from stochact.data.hdf5 import DemoWriter
 from stochact.teleop.inputs import Command, InputSource, mapper_for
-from stochact.teleop.window import prepare_display
+from stochact.teleop.window import open_display, prepare_display
 
 
 class State(enum.Enum):
@@ -43,6 +43,8 @@ class Recorder:
         self.saved = 0
         self.discarded = 0
         self.message = "Enter/Start: begin an episode"
+        self.halted = False
+        """After an emergency stop: the arm stands where it stopped until the operator starts the next take."""
         self._reset(seed)
 
     def _reset(self, seed: int) -> None:
@@ -55,6 +57,9 @@ class Recorder:
     def handle(self, command: Command) -> None:
         if command is Command.START_FINISH:
             if self.state is State.IDLE:
+                if self.halted:  # homing releases the stop, so it waits for the operator
+                    self.halted = False
+                    self._reset(self.seed)
                 self.state = State.RECORDING
                 self.message = "recording"
             elif self.actions:
@@ -67,6 +72,22 @@ class Recorder:
         elif command is Command.REDO and self.state is not State.IDLE:
             self.discarded += 1
             self._next("redo: same episode again", self.seed)
+        elif command is Command.EMERGENCY_STOP:
+            self._emergency_stop()
+
+    def _emergency_stop(self) -> None:
+        """Stop a real arm at once (its env's `emergency_stop`), throw the take away, and stay put: the reset that
+        would home the arm waits for the operator's next Enter/Start."""
+        stop = getattr(self.env.unwrapped, "emergency_stop", None)
+        if stop is not None:
+            stop()
+        if self.state is not State.IDLE:
+            self.discarded += 1
+            self.seed += 1
+        self.state = State.IDLE
+        self.observations, self.actions, self.rewards = [], [], []
+        self.halted = True
+        self.message = "emergency stop: arm stopped, take discarded; Enter/Start homes it and begins a take"
 
     def step(self, action: np.ndarray) -> None:
         """One control step while recording; ignored otherwise."""
@@ -143,7 +164,7 @@ class TeleopSession:
 
     def run(self) -> int:
         prepare_display()  # MuJoCo already renders here: this sets up SDL beside it
-        pygame.display.init()
+        open_display()
         pygame.font.init()
         try:
             height, width = self._frame().shape[:2]
