@@ -316,6 +316,197 @@ def make_cases(root: Path, seed: int = 0) -> list[dict]:
             shutil.copy(source, target)
             what = _hdf5_damage(target, rng)
         cases.append({"kind": "dataset", "path": str(target), "what": what})
+    cases += _hostile_hdf5_cases(root, datasets[0])
+    cases += _lerobot_cases(root, _write_lerobot(valid, datasets[0]), rng)
+    cases += _minari_cases(root, _write_minari(valid), rng)
+    return cases
+
+
+def _write_lerobot(root: Path, source: Path) -> Path:
+    from stochact.data.hdf5 import load_demonstrations
+    from stochact.data.lerobot import export_lerobot
+
+    demos, info = load_demonstrations(source)
+    return export_lerobot(demos, info, root / "lerobot", fps=5)
+
+
+def _write_minari(root: Path) -> Path:
+    from gymnasium import spaces
+    from minari.data_collector import EpisodeBuffer
+    from minari.dataset.minari_storage import MinariStorage
+
+    obs = spaces.Dict({"camera": spaces.Box(0, 255, (8, 8, 3), np.uint8), "pos": spaces.Box(-1, 1, (2,), np.float32)})
+    folder = root / "minari"
+    folder.mkdir()
+    storage = MinariStorage.new(folder / "data", observation_space=obs, action_space=spaces.MultiDiscrete([3, 2]))
+    rng = np.random.default_rng(0)
+    buffers = [
+        EpisodeBuffer(id=i, seed=i, observations={"camera": rng.integers(0, 255, (n + 1, 8, 8, 3), dtype=np.uint8),
+                                                  "pos": rng.uniform(-1, 1, (n + 1, 2)).astype(np.float32)},
+                      actions=rng.integers(0, [3, 2], (n, 2)), rewards=[0.0] * n, terminations=[False] * (n - 1) + [True],
+                      truncations=[False] * n)
+        for i, n in enumerate((3, 4))
+    ]
+    storage.update_episodes(buffers)
+    return folder
+
+
+HOSTILE_INFO = [
+    (("fps",), None), (("fps",), [10]), (("fps",), float("inf")), (("fps",), 0), (("fps",), "10"), (("fps",), True),
+    (("video_path",), "videos/{video_key:>999999999}/x.mp4"), (("video_path",), "/etc/{video_key}{chunk_index}{file_index}"),
+    (("video_path",), "../../{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"),
+    (("video_path",), "{video_key.__class__}"), (("data_path",), "{chunk_index:99999999d}"),
+    (("features", "action", "dtype"), "string"), (("features", "action", "dtype"), "int8"),
+    (("features", "action", "shape"), [10**9]), (("features", "action", "shape"), "2"), (("features",), []),
+    (("features", "observation.state"), {"dtype": "float64", "shape": [3]}),
+    (("stochact", "action_space"), {"type": "Discrete", "n": 10**9}),
+    (("stochact", "env_args"), {"env_name": "evilmod:Evil-v0"}),
+    (("stochact",), {"env_args": {"env_name": "evilmod:Evil-v0"}}),
+    (("stochact", "observation_space"), {"type": "Box", "low": 0, "high": 1, "shape": [2**24], "dtype": "float32"}),
+]
+
+
+def _lerobot_cases(root: Path, valid: Path, rng: np.random.Generator) -> list[dict]:
+    """Damaged copies of a LeRobot folder: info.json fields retyped or made hostile, data files damaged."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    info = json.loads((valid / "meta/info.json").read_text())
+    data_file = next((valid / "data").glob("chunk-*/file-*.parquet")).relative_to(valid)
+    cases = []
+
+    def new_case(what: str) -> Path:
+        target = root / f"lerobot{len(cases)}"
+        shutil.copytree(valid, target)
+        cases.append({"kind": "dataset", "path": str(target), "what": f"lerobot {what}"})
+        return target
+
+    for path, value in HOSTILE_INFO:
+        new_case(f"{'/'.join(path)} = {str(value)[:40]}").joinpath("meta/info.json").write_text(json.dumps(_replace(info, path, value)))
+    paths = [p for p in _json_paths(info) if p]
+    for _ in range(30):
+        path = paths[int(rng.integers(len(paths)))]
+        value = ODD_VALUES[int(rng.integers(len(ODD_VALUES)))]
+        new_case(f"{'/'.join(map(str, path))} = {value!r}").joinpath("meta/info.json").write_text(json.dumps(_replace(info, path, value)))
+    new_case("deeply nested info").joinpath("meta/info.json").write_text("[" * 100000 + "]" * 100000)
+    new_case("info not UTF-8").joinpath("meta/info.json").write_bytes(b"\xff\xfe{}")
+    table = pq.read_table(valid / data_file)
+    for what, column, values in [
+        ("NaN timestamps", "timestamp", pa.array(np.full(len(table), np.nan, np.float32))),
+        ("string actions", "action", pa.array([str(v) for v in table.column("action").to_pylist()])),
+        ("int8 actions", "action", table.column("action").cast(pa.list_(pa.int8(), 2))),
+        ("repeated frame_index", "frame_index", pa.array(np.zeros(len(table), np.int64))),
+        ("negative episode_index", "episode_index", pa.array(np.full(len(table), -1, np.int64))),
+    ]:
+        target = new_case(what)
+        pq.write_table(table.set_column(table.schema.get_field_index(column), column, values), target / data_file)
+    target = new_case("a data file links outside")
+    (target / data_file).unlink()
+    (target / data_file).symlink_to(valid.parent / "stored.hdf5")
+    target = new_case("data file damaged")
+    what, data = _bytes_damage((valid / data_file).read_bytes(), rng)
+    (target / data_file).write_bytes(data)
+    return cases
+
+
+def _minari_cases(root: Path, valid: Path, rng: np.random.Generator) -> list[dict]:
+    """Damaged copies of a Minari folder: metadata retyped or hostile, main_data.hdf5 damaged or lying."""
+    import h5py
+
+    metadata = json.loads((valid / "data/metadata.json").read_text())
+    cases = []
+
+    def new_case(what: str) -> Path:
+        target = root / f"minari{len(cases)}"
+        shutil.copytree(valid, target)
+        cases.append({"kind": "dataset", "path": str(target), "what": f"minari {what}"})
+        return target / "data"
+
+    hostile = [
+        ("observation_space", json.dumps({"type": "Box", "dtype": "float32", "shape": [10**9], "low": 0, "high": 1})),
+        ("action_space", json.dumps({"type": "Discrete", "dtype": "int64", "n": 10**9, "start": 0})),
+        ("observation_space", "[" * 100000 + "]" * 100000),
+        ("env_spec", json.dumps({"id": "evilmod:Evil-v0", "entry_point": "evilmod:Evil"})),
+        ("action_space", None), ("data_format", "nope"), ("total_episodes", 10**9),
+    ]
+    for key, value in hostile:
+        changed = {k: v for k, v in metadata.items() if k != key or value is not None}
+        if value is not None:
+            changed[key] = value
+        new_case(f"{key} = {str(value)[:40]}").joinpath("metadata.json").write_text(json.dumps(changed))
+    for _ in range(15):
+        key = sorted(metadata)[int(rng.integers(len(metadata)))]
+        value = ODD_VALUES[int(rng.integers(len(ODD_VALUES)))]
+        new_case(f"{key} = {value!r}").joinpath("metadata.json").write_text(json.dumps({**metadata, key: value}))
+    for _ in range(20):
+        data = new_case("")
+        cases[-1]["what"] += _hdf5_damage(data / "main_data.hdf5", rng)
+    for what, damage in [
+        ("observations one short", lambda f: _rewrite(f, "episode_0/observations/pos", f["episode_0/observations/pos"][:-1])),
+        ("NaN observation", lambda f: _rewrite(f, "episode_1/observations/pos", np.full((5, 2), np.nan, np.float32))),
+        ("external link", lambda f: _relink(f, "episode_0/actions", h5py.ExternalLink("/etc/hostname", "/x"))),
+        ("huge declared actions", lambda f: _relink(f, "episode_0/actions", None, shape=(2**33, 2))),
+    ]:
+        with h5py.File(new_case(what) / "main_data.hdf5", "r+") as file:
+            damage(file)
+    return cases
+
+
+def _rewrite(file, name: str, values) -> None:
+    del file[name]
+    file.create_dataset(name, data=values)
+
+
+def _relink(file, name: str, link, shape=None) -> None:
+    del file[name]
+    if link is None:
+        file.create_dataset(name, shape=shape, dtype=np.int64, chunks=(1024, 2), compression="gzip")
+    else:
+        file[name] = link
+
+
+def _hostile_hdf5_cases(root: Path, valid: Path) -> list[dict]:
+    """robomimic files that ask for too much memory, name untrusted modules, or read bytes outside themselves."""
+    import h5py
+
+    secret = root / "secret.bin"
+    secret.write_bytes(bytes(range(256)) * 64)
+    cases = []
+
+    def new_case(what: str, source: Path = valid) -> h5py.File:
+        target = root / f"hostile{len(cases)}.hdf5"
+        shutil.copy(source, target)
+        cases.append({"kind": "dataset", "path": str(target), "what": what})
+        return h5py.File(target, "r+")
+
+    def replace(file, name, **create) -> None:
+        del file[name]
+        file.create_dataset(name, **create)
+
+    with new_case("7.45 GiB declared in a gzip dataset") as file:
+        replace(file, "data/demo_0/actions", shape=(2**29, 2), dtype=np.int64, chunks=(2**16, 2), compression="gzip")
+    with new_case("4096x4096 images, compressed") as file:
+        replace(file, "data/demo_0/obs/image", data=np.zeros((4, 4096, 4096, 3), np.uint8), chunks=(1, 256, 256, 3), compression="gzip")
+    with new_case("8192-pixel image sides") as file:
+        replace(file, "data/demo_0/obs/image", shape=(4, 8192, 4, 3), dtype=np.uint8, chunks=(1, 64, 4, 3), compression="gzip")
+    with new_case("stored observation space of 2**24 entries") as file:
+        file["data"].attrs["observation_space"] = json.dumps({"type": "Box", "low": 0, "high": 1, "shape": [2**24], "dtype": "float32"})
+    with new_case("integer action of 10**9", valid.parent / "inferred.hdf5") as file:
+        replace(file, "data/demo_0/actions", data=np.array([[10**9, 0]] + [[0, 0]] * 3))
+    with new_case("env_args names an untrusted module", valid.parent / "inferred.hdf5") as file:
+        file["data"].attrs["env_args"] = json.dumps({"env_name": "evilmod:Evil-v0", "type": 2, "env_kwargs": {}})
+    with new_case("external raw storage") as file:
+        replace(file, "data/demo_0/rewards", shape=(4,), dtype=np.float64, external=[(str(secret), 0, 32)])
+    with new_case("external raw storage for actions") as file:
+        replace(file, "data/demo_0/actions", shape=(4, 2), dtype=np.int64, external=[(str(secret), 0, 64)])
+    with new_case("virtual dataset") as file:
+        layout = h5py.VirtualLayout(shape=(4, 2), dtype=np.int64)
+        layout[:] = h5py.VirtualSource(str(valid), "data/demo_0/actions", shape=(4, 2))
+        del file["data/demo_0/actions"]
+        file.create_virtual_dataset("data/demo_0/actions", layout)
+    with new_case("external link to a real file") as file:
+        del file["data/demo_0/actions"]
+        file["data/demo_0/actions"] = h5py.ExternalLink(str(valid), "data/demo_0/actions")
     return cases
 
 
@@ -327,7 +518,7 @@ def _load(case: dict) -> None:
     import torch
 
     import stochact
-    from stochact.data.hdf5 import load_demonstrations
+    from stochact.data.formats import load_dataset
 
     if case["kind"] == "policy":
         policy = stochact.load_policy(case["path"])
@@ -335,14 +526,19 @@ def _load(case: dict) -> None:
         batch = {k: v[None] for k, v in sample.items()} if isinstance(sample, dict) else sample[None]
         policy.sample(batch, torch.Generator().manual_seed(0))
     else:
-        demonstrations, info = load_demonstrations(case["path"])
+        demonstrations, info = load_dataset(case["path"])
         assert len(demonstrations) == info.num_samples
 
 
 def worker(manifest: str, first: int) -> None:
     """Run the cases from `first` on, one JSON line per case, under an address-space cap."""
     import stochact  # noqa: F401  (imported before the cap is set)
-    import stochact.data.hdf5  # noqa: F401
+    import stochact.data.formats  # noqa: F401
+    import stochact.data.lerobot  # noqa: F401
+    import stochact.data.minari  # noqa: F401
+    import av  # noqa: F401
+    import minari.dataset.minari_storage  # noqa: F401
+    import pyarrow.parquet  # noqa: F401
 
     mapped = int(next(line for line in open("/proc/self/status") if line.startswith("VmSize")).split()[1]) * 1024
     resource.setrlimit(resource.RLIMIT_AS, (mapped + MEMORY_HEADROOM, resource.RLIM_INFINITY))
@@ -407,6 +603,9 @@ def test_damaged_checkpoints_and_datasets_load_or_fail_in_one_line(tmp_path):
     outcomes = [r["outcome"] for r in results.values()]
     assert len(cases) >= 250 and all(results[i]["outcome"] == "loaded" for i in range(4))  # the valid files load
     assert outcomes.count("ValueError") > len(cases) // 2  # the damage is mostly noticed, not shrugged off
+    hostile = [i for i, case in enumerate(cases) if any(w in case["what"] for w in ("external", "virtual", "untrusted", "outside", "NaN", "999"))]
+    loaded = [cases[i]["what"] for i in hostile if results[i]["outcome"] != "ValueError"]
+    assert len(hostile) >= 10 and not loaded, loaded  # refused, never read
 
 
 if __name__ == "__main__":

@@ -15,6 +15,9 @@ from stochact.data.collect import collect, expert_seed
 from stochact.data.hdf5 import load_demonstrations
 from tests.gridworld import GridExpert, make_grid_expert
 
+pytestmark = pytest.mark.robotics
+
+
 GRID = "tests.gridworld:GridWorld-v0"
 
 

@@ -333,3 +333,61 @@ def test_written_strings_stay_out_of_the_global_heap(tmp_path):
         groups = [file["data"], file["data/demo_0"]]
         assert all(g.attrs.get_id(key).dtype.kind != "O" for g in groups for key in g.attrs)
     assert load_demonstrations(path)[1].episodes[0].mode == "left"
+
+
+def _flat_dataset(path, steps=4):
+    with DemoWriter(path, "stochact/Reach-v0", observation_space=spaces.Box(-1, 1, (3,), np.float32),
+                    action_space=spaces.MultiDiscrete([3])) as writer:
+        writer.add_episode([np.zeros(3, np.float32)] * steps, np.zeros((steps, 1), np.int64), np.zeros(steps), seed=0,
+                           mode=None, success=True)
+    return path
+
+
+def test_bytes_outside_the_file_are_refused_naming_the_node(tmp_path):
+    secret = tmp_path / "secret.bin"
+    secret.write_bytes(np.arange(12, dtype=np.float32).tobytes())
+    cases = {}
+    path = cases["external storage"] = _flat_dataset(tmp_path / "external.hdf5")
+    with h5py.File(path, "r+") as file:
+        del file["data/demo_0/obs/observation"]
+        file.create_dataset("data/demo_0/obs/observation", shape=(4, 3), dtype=np.float32, external=[(str(secret), 0, 48)])
+    path = cases["virtual dataset"] = _flat_dataset(tmp_path / "virtual.hdf5")
+    source = _flat_dataset(tmp_path / "source.hdf5")
+    with h5py.File(path, "r+") as file:
+        del file["data/demo_0/obs/observation"]
+        layout = h5py.VirtualLayout(shape=(4, 3), dtype=np.float32)
+        layout[:] = h5py.VirtualSource(str(source), "data/demo_0/obs/observation", shape=(4, 3))
+        file.create_virtual_dataset("data/demo_0/obs/observation", layout)
+    path = cases["external link"] = _flat_dataset(tmp_path / "link.hdf5")
+    with h5py.File(path, "r+") as file:
+        del file["data/demo_0/obs/observation"]
+        file["data/demo_0/obs/observation"] = h5py.ExternalLink(str(source), "data/demo_0/obs/observation")
+
+    for what, path in cases.items():
+        assert len(load_demonstrations(path, allow_external=True)[0]) == 4, what  # the explicit option reads them
+        with pytest.raises(ValueError, match=r"data/demo_0/obs/observation is .*own file only") as caught:
+            load_demonstrations(path)
+        assert str(path) in str(caught.value) and "\n" not in str(caught.value), what
+
+
+def test_declared_sizes_are_checked_against_the_memory_budget_before_reading(tmp_path):
+    path = _flat_dataset(tmp_path / "demos.hdf5", steps=100)
+    assert len(load_demonstrations(path, memory_budget=100 * (3 * 4 + 8))[0]) == 100
+    with pytest.raises(ValueError, match=r"demo_0/obs/observation needs 1,200 bytes.*memory budget of 1,000 bytes"):
+        load_demonstrations(path, memory_budget=1000)
+    bomb = tmp_path / "bomb.hdf5"
+    with DemoWriter(bomb, "stochact/Reach-v0") as writer:
+        writer.add_episode([np.zeros((8, 8, 3), np.uint8)] * 2, np.zeros((2, 1), np.int64), np.zeros(2), seed=0, mode=None, success=True)
+    with h5py.File(bomb, "r+") as file:  # 4097-pixel sides, stored as a few compressed bytes
+        del file["data/demo_0/obs/observation"]
+        file.create_dataset("data/demo_0/obs/observation", shape=(2, 4097, 8, 3), dtype=np.uint8, chunks=(1, 64, 8, 3), compression="gzip")
+    with pytest.raises(ValueError, match="declares images of 4097x8; sides are limited to 4096"):
+        load_demonstrations(bomb)
+
+
+def test_inferred_spaces_are_bounded(tmp_path):
+    path = tmp_path / "huge_action.hdf5"
+    with DemoWriter(path, "fuzz/Unregistered-v0") as writer:  # no stored spaces: they are inferred from the data
+        writer.add_episode([np.zeros(3, np.float32)] * 2, np.array([[0], [10**9]]), np.zeros(2), seed=0, mode=None, success=True)
+    with pytest.raises(ValueError, match="action space MultiDiscrete.*more than 65536 categories"):
+        load_demonstrations(path)

@@ -14,7 +14,7 @@ from gymnasium import spaces
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.formats import dataset_format, load_dataset
 from stochact.data.hdf5 import DatasetInfo, EpisodeInfo
-from stochact.data.lerobot import export_lerobot, load_lerobot
+from stochact.data.lerobot import FRAME_COLUMNS, _aggregate, _image_stats, _vector_stats, export_lerobot, load_lerobot, state_layout
 from stochact.data.video import Mp4Writer, psnr
 
 FPS = 10
@@ -138,15 +138,87 @@ def test_export_round_trip_is_bit_exact_for_actions_and_above_40_db_for_frames(t
     meta = json.loads((root / "meta/info.json").read_text())
     assert meta["codebase_version"] == "v3.0" and meta["total_frames"] == len(demos) and meta["fps"] == 5
     assert meta["features"]["observation.images.image"]["dtype"] == "video"
-    assert meta["features"]["observation.gripper"]["shape"] == [1]
+    # LeRobot's policies read one float32 robot-state vector, with a name per element, and float32 actions.
+    assert meta["features"]["observation.state"] == {"dtype": "float32", "shape": [4], "names": ["ee_pos.0", "ee_pos.1", "ee_pos.2", "gripper"]}
+    assert meta["features"]["action"] == {"dtype": "float32", "shape": [4], "names": ["action.0", "action.1", "action.2", "action.3"]}
+    assert "observation.environment_state" not in meta["features"]
     data = pq.read_table(root / "data/chunk-000/file-000.parquet")
-    assert {"action", "observation.ee_pos", "timestamp", "frame_index", "episode_index", "index", "task_index"} <= set(data.column_names)
+    assert set(data.column_names) == {"action", "observation.state", "timestamp", "frame_index", "episode_index", "index", "task_index"}
+    np.testing.assert_array_equal(np.array(data.column("observation.state").to_pylist()),
+                                  np.concatenate([demos.observations["ee_pos"], demos.observations["gripper"]], axis=1))
     episodes = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pydict()
     assert episodes["dataset_to_index"] == [6, 10, 15] and episodes["videos/observation.images.image/from_timestamp"] == [0.0, 1.2, 2.0]
     tasks = pq.read_table(root / "meta/tasks.parquet")
     assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["__index_level_0__"]
     assert tasks.column("__index_level_0__").to_pylist() == ["push the pen"]
-    assert set(json.loads((root / "meta/stats.json").read_text())["action"]) == {"min", "max", "mean", "std", "count"}
+    stats = json.loads((root / "meta/stats.json").read_text())
+    assert set(stats["action"]) == {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
+    assert set(stats) == {"action", "observation.state", "observation.images.image", *FRAME_COLUMNS}
+    assert np.shape(stats["observation.images.image"]["mean"]) == (3, 1, 1)
+    assert episodes["stats/action/count"] == [[6], [4], [5]]
+
+
+def test_stats_are_lerobots_per_episode_statistics_aggregated():
+    """LeRobot's compute_episode_stats / aggregate_stats, written out for a small case: the pooled std of two
+    episodes, count-weighted quantiles, and image statistics per channel in [0, 1]."""
+    first, second = np.array([[0.0], [2.0]]), np.array([[4.0], [4.0], [10.0]])
+    stats = _aggregate([_vector_stats(first), _vector_stats(second)])
+    np.testing.assert_allclose(stats["mean"], [4.0])
+    np.testing.assert_allclose(stats["std"], np.std([0, 2, 4, 4, 10]))
+    assert stats["count"].tolist() == [5] and stats["min"].tolist() == [0.0] and stats["max"].tolist() == [10.0]
+    np.testing.assert_allclose(stats["q50"], (2 * 0.0 + 3 * 4.0) / 5)  # each episode's median, weighted by its length
+    frames = np.zeros((4, 2, 2, 3), np.uint8)
+    frames[..., 0], frames[:2, :, :, 2] = 255, 51
+    image = _image_stats(frames)
+    assert image["mean"].shape == (3, 1, 1) and image["count"].tolist() == [4]
+    np.testing.assert_allclose(image["mean"].reshape(3), [1.0, 0.0, 0.1])
+    np.testing.assert_allclose(image["std"].reshape(3), [0.0, 0.0, 0.1])
+    np.testing.assert_allclose(image["q99"].reshape(3), [1.0, 0.0, 0.2])
+    np.testing.assert_allclose(image["q10"].reshape(3), [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(image["min"].reshape(3), [1.0, 0.0, 0.0])
+
+
+def test_state_layout_splits_robot_from_environment_state(tmp_path):
+    rng = np.random.default_rng(4)
+    n = 6
+    observations = {"ee_pos": rng.normal(size=(n, 3)).astype(np.float32), "gripper": np.ones((n, 1), np.float32),
+                    "object_state": rng.normal(size=(n, 5)).astype(np.float32)}
+    assert state_layout(observations) == {"observation.state": ["ee_pos", "gripper"], "observation.environment_state": ["object_state"]}
+    assert state_layout(observations, ()) == {"observation.state": ["ee_pos", "gripper", "object_state"]}
+    assert state_layout(observations, ["gripper", "object_state"]) == {
+        "observation.state": ["ee_pos"], "observation.environment_state": ["gripper", "object_state"]}
+    with pytest.raises(ValueError, match=r"\['ball'\] are not vector observations.*ee_pos"):
+        state_layout(observations, ["ball"])
+
+    obs_space = spaces.Dict({key: spaces.Box(-9, 9, values.shape[1:], np.float32) for key, values in observations.items()})
+    info = DatasetInfo(None, "stochact/Reach-v0", {"obs_mode": "state"}, 2, obs_space, spaces.MultiDiscrete([3, 3, 3, 2]),
+                       "file", (EpisodeInfo("demo_0", 0, n, 0, None, True, "scripted"),))
+    demos = Demonstrations(observations, rng.integers(0, 2, size=(n, 4)))
+    root = export_lerobot(demos, info, tmp_path / "reach", fps=5)
+    features = json.loads((root / "meta/info.json").read_text())["features"]
+    assert features["observation.environment_state"]["names"] == [f"object_state.{i}" for i in range(5)]
+    assert features["observation.state"]["shape"] == [4]
+    back, _ = load_lerobot(root, use_env=False)
+    assert set(back.observations) == set(observations)
+    for key, values in observations.items():
+        np.testing.assert_array_equal(back.observations[key], values)
+    np.testing.assert_array_equal(back.actions, demos.actions)
+
+
+def test_a_damaged_state_layout_gives_one_line_errors(tmp_path):
+    demos, info = _demos(np.random.default_rng(5))
+    root = export_lerobot(demos, info, tmp_path / "out", fps=5)
+    meta = json.loads((root / "meta/info.json").read_text())
+    for layout, message in [
+        ({"observation.state": [["ee_pos", 3], ["gripper", 2]]}, "adds up to 5 elements"),
+        ({"observation.state": [["ee_pos", 0], ["gripper", 4]]}, "is not \\[key, size > 0\\]"),
+        ({"observation.images.image": [["image", 3]]}, "names 'observation.images.image'"),
+        ({"observation.state": [["ee_pos", 3], ["elbow", 1]]}, "do not match the stored space"),
+    ]:
+        meta["stochact"]["state_layout"] = layout
+        (root / "meta/info.json").write_text(json.dumps(meta))
+        with pytest.raises(ValueError, match=message):
+            load_lerobot(root, use_env=False)
 
 
 def test_flat_observations_round_trip_as_observation_state(tmp_path):

@@ -9,6 +9,8 @@ import pytest
 import stochact
 from stochact.data.random_joints import independent_off_support, random_categorical_joint, random_continuous_joint
 
+pytestmark = pytest.mark.slow  # trains heads to convergence or starts processes: the slow tier
+
 STEPS = 2000
 CATEGORICAL_SEEDS = (0, 3)  # problems whose modes differ in more than one dimension (independent fails on them)
 CONTINUOUS_SEEDS = (1,)

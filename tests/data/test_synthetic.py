@@ -8,6 +8,8 @@ import pytest
 import stochact
 from stochact.data.synthetic import DIAGONAL, DOWN, RIGHT, matched_motors, obstacle, xor
 
+pytestmark = pytest.mark.slow  # trains heads to convergence or starts processes: the slow tier
+
 STEPS = 1500
 STEPS_FOR = {"wgan": 500}  # five critic updates with a gradient penalty per step; its figures are only reported
 PROBLEMS = {"obstacle": obstacle, "matched_motors": matched_motors, "xor": xor}
@@ -50,8 +52,9 @@ def test_joint_models_reproduce_the_obstacle_modes(method):
                                                ("variational", {"estimator": "gumbel"})])
 def test_joint_models_capture_a_three_way_dependence(method, overrides):
     # 400 draws over 4 outcomes leave a TV of ~0.03 from sampling noise alone. The variational head's default exact
-    # estimator does not (TV 0.49, README "Random joints"): with no pairwise dependence its gradients give the latent
-    # values no first-order reason to split, where the Gumbel estimate's noise breaks the symmetry.
+    # estimator does not (TV 0.49; docs/results/README.md, "The variational head's defaults"): with no pairwise
+    # dependence its gradients give the latent values no first-order reason to split, where the Gumbel estimate's
+    # noise breaks the symmetry.
     result = fidelity("xor", method, **overrides)
     assert result["tv"] <= 0.1
     assert result["off_support"] <= 0.02

@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 import stochact
 from stochact.data.hdf5 import DemoWriter
+from stochact.envs.trust import make_env, module_of
 from stochact.experts.base import Expert
 from stochact.spaces import ActionSpec
 from stochact.success import JudgeSuccess, SuccessConfig, judgement_in
@@ -72,7 +73,8 @@ def collect(
     env_kwargs = dict(env_kwargs or {})
     options = dict(expert_options or {})
     build = (lambda env, seed: expert_fn(env, seed).configure(options)) if options else expert_fn
-    env = JudgeSuccess(make_env(task, env_kwargs), success)
+    # The task is the caller's own choice, not a name read from a file: its module is trusted.
+    env = JudgeSuccess(make_env(task, env_kwargs, trusted_modules=[module_of(task) or ""]), success)
     build(env, None)  # an unknown task or setting fails here, before `out` is touched
     successes = samples = attempts = 0
     modes: Counter[str] = Counter()
@@ -114,18 +116,6 @@ def collect(
     finally:
         env.close()
     return CollectSummary(Path(out), episodes, samples, successes, attempts, dict(modes))
-
-
-def make_env(env_name: str, env_kwargs: Mapping[str, Any] | None = None) -> gymnasium.Env:
-    """`gymnasium.make` with one-line errors for an unknown env id (which may be `module:EnvId`)."""
-    try:
-        return gymnasium.make(env_name, **dict(env_kwargs or {}))
-    except gymnasium.error.Error as err:
-        raise ValueError(f"unknown task {env_name!r}: {err}; stochact tasks: {', '.join(stochact.envs.TASK_IDS)}") from None
-    except ModuleNotFoundError as err:
-        raise ValueError(f"cannot import the module of task {env_name!r}: {err}") from None
-    except TypeError as err:  # e.g. an env_kwargs key the env does not take
-        raise ValueError(f"bad env_kwargs {dict(env_kwargs or {})} for task {env_name!r}: {str(err).split(' was raised')[0]}") from None
 
 
 def env_action(action: np.ndarray, space: gymnasium.spaces.Space):

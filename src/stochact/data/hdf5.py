@@ -26,15 +26,27 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Collection, Literal, Mapping, Sequence
 
-import gymnasium
 import h5py
 import numpy as np
 from gymnasium import spaces
 
 import stochact
+from stochact.data.checks import (
+    Budget,
+    check_array_decl,
+    check_env_args,
+    check_finite,
+    check_hdf5_links,
+    check_image_size,
+    check_lengths,
+    check_space,
+    parse_json,
+)
 from stochact.data.demonstrations import Demonstrations
+from stochact.envs.trust import UnknownEnvError, make_env
+from stochact.outputs import move_into_place, temporary_beside
 from stochact.spaces import ActionSpec, preview, space_from_json, space_to_json
 
 GYM_ENV_TYPE = 2
@@ -89,6 +101,9 @@ class DemoWriter:
         self._obs_layout: dict[str, tuple[tuple[int, ...], np.dtype]] | None = None  # key -> (shape, dtype)
         self._array_obs: bool | None = None
 
+        self._replaces: Path | None = None  # the existing file (or link) this one replaces when it closes
+        if append and self.path.is_symlink():
+            raise ValueError(f"cannot append to {self.path}: it is a symbolic link; name the file itself")
         if append and self.path.exists():
             self._file = _open_hdf5(self.path, "r+")
             data = self._file.require_group("data")
@@ -107,8 +122,15 @@ class DemoWriter:
             self._next_index = int(existing[-1][len("demo_"):]) + 1 if existing else 0
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+            # A new file is written in place, each episode flushed, so a killed run keeps every finished one. What
+            # is already at the path (a dataset, or a planted link) is replaced only when the new file closes,
+            # by a rename: until then it stays as it was, and a link is never written through.
+            writing = self.path
+            if self.path.exists() or self.path.is_symlink():
+                self._replaces = self.path
+                writing = temporary_beside(self.path, ".hdf5")
             try:
-                self._file = h5py.File(self.path, "w")
+                self._file = h5py.File(writing, "w")
             except OSError as err:
                 raise OSError(f"cannot write dataset {self.path}: {err}") from None
             data = self._file.create_group("data")
@@ -232,7 +254,10 @@ class DemoWriter:
         if self._file is not None and self._file.id.valid:
             if _PARTIAL_NAME in self._file:
                 del self._file[_PARTIAL_NAME]
+            written = Path(self._file.filename)
             self._file.close()
+            if self._replaces is not None:
+                move_into_place(written, self._replaces)
 
     def __enter__(self) -> DemoWriter:
         return self
@@ -328,38 +353,63 @@ class DatasetInfo:
 
 
 def load_demonstrations(
-    path: str | os.PathLike, *, filter_key: str | None = None, use_env: bool = True
+    path: str | os.PathLike,
+    *,
+    filter_key: str | None = None,
+    use_env: bool = True,
+    trusted_modules: Collection[str] = (),
+    allow_external: bool = False,
+    memory_budget: int | Budget | None = None,
 ) -> tuple[Demonstrations, DatasetInfo]:
     """Read every demo (or those in `mask/<filter_key>`) into flat arrays, in demo-number order.
 
     Spaces come from the file's stored spaces; else from the env (`gymnasium.make(env_name, **env_kwargs)`,
-    when `use_env` and it is importable); else they are inferred from the data (see docs/dataset-format.md).
+    when `use_env` and it is registered, or its `module:` is trusted: `stochact.envs.trust`); else they are
+    inferred from the data (see docs/dataset-format.md). External links, external storage and virtual datasets
+    are refused unless `allow_external`; the arrays may declare at most `memory_budget` bytes
+    (`stochact.data.checks.Budget`).
     """
-    observations, actions, info = read_dataset(path, filter_key=filter_key, use_env=use_env)
+    observations, actions, info = read_dataset(
+        path, filter_key=filter_key, use_env=use_env, trusted_modules=trusted_modules, allow_external=allow_external,
+        memory_budget=memory_budget,
+    )
     if not isinstance(info.observation_space, spaces.Dict):
         observations = next(iter(observations.values()))
     return Demonstrations(observations, actions), info
 
 
 def read_dataset(
-    path: str | os.PathLike, *, filter_key: str | None = None, use_env: bool = True, images: bool = True
+    path: str | os.PathLike,
+    *,
+    filter_key: str | None = None,
+    use_env: bool = True,
+    images: bool = True,
+    trusted_modules: Collection[str] = (),
+    allow_external: bool = False,
+    memory_budget: int | Budget | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray, DatasetInfo]:
     """`load_demonstrations`' flat arrays as {obs key: array}, actions and info.
 
     With `images=False` image keys (uint8 (T, H, W, C)) are left in the file, each an empty (0, H, W, C) array
-    here, for a reader that streams them (`stochact.data.streaming`).
+    here, for a reader that streams them (`stochact.data.streaming`), and are not charged to the memory budget.
     """
     path = Path(path)
+    budget = Budget.of(memory_budget)
     with _open_hdf5(path, "r") as file:
         try:
-            observations, actions, episodes, env_args, stored_spaces = _read_file(file, path, filter_key, images)
+            check_hdf5_links(file, path, allow_external)
+            observations, actions, episodes, env_args, stored_spaces = _read_file(file, path, filter_key, images, budget)
         except (KeyError, OSError, RuntimeError) as err:  # h5py's answers to a damaged link, header or chunk
             raise ValueError(f"{path} is damaged or incomplete: {str(err).splitlines()[0] if str(err) else err!r}") from None
 
     try:
-        obs_space, action_space, spaces_from = _resolve_spaces(env_args, stored_spaces, observations, actions, use_env)
+        obs_space, action_space, spaces_from = _resolve_spaces(
+            env_args, stored_spaces, observations, actions, use_env, trusted_modules
+        )
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
+    check_space(path, "observation space", obs_space)
+    check_space(path, "action space", action_space)
     if not isinstance(obs_space, spaces.Dict):
         if len(observations) != 1:
             raise ValueError(f"{path}: observation space {obs_space} is not a Dict but obs/ holds {list(observations)}")
@@ -394,19 +444,10 @@ def _read_env_args(data: h5py.Group, path: Path) -> dict[str, Any]:
     raw = data.attrs.get("env_args")
     if raw is None:
         return {}
-    try:
-        env_args = json.loads(raw)
-    except (json.JSONDecodeError, TypeError, RecursionError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path}: data attribute env_args is not valid JSON: {err}") from None
-    if not isinstance(env_args, dict):
-        raise ValueError(f"{path}: data attribute env_args must be a JSON object, got {preview(raw)}")
-    for key, kind in (("env_name", str), ("env_kwargs", dict), ("type", int), ("expert_options", dict)):
-        if env_args.get(key) is not None and not isinstance(env_args[key], kind):
-            raise ValueError(f"{path}: env_args {key} must be a {kind.__name__}, got {preview(env_args[key])}")
-    return env_args
+    return check_env_args(path, parse_json(raw, f"{path}: data attribute env_args"))
 
 
-def _read_file(file: h5py.File, path: Path, filter_key: str | None, images: bool = True):
+def _read_file(file: h5py.File, path: Path, filter_key: str | None, images: bool, budget: Budget):
     if not isinstance(file.get("data"), h5py.Group):
         raise ValueError(f"{path} has no 'data' group; not a robomimic-layout dataset")
     data = file["data"]
@@ -416,23 +457,18 @@ def _read_file(file: h5py.File, path: Path, filter_key: str | None, images: bool
         if f"mask/{filter_key}" not in file:
             known = sorted(file["mask"]) if isinstance(file.get("mask"), h5py.Group) else []
             raise ValueError(f"{path} has no filter key {filter_key!r}; known: {known}")
-        mask = _read_array(file[f"mask/{filter_key}"], f"mask/{filter_key}", strings=True)
+        mask = _read_array(file[f"mask/{filter_key}"], path, f"mask/{filter_key}", budget, strings=True)
         wanted = {n.decode(errors="replace") if isinstance(n, bytes) else str(n) for n in mask.reshape(-1)}
         names = [name for name in names if name in wanted]
     if not names:
         raise ValueError(f"{path} holds no complete demos under data/ (expected groups demo_0, demo_1, ...)")
-    observations, actions, episodes = _read_demos(data, names, images)
+    observations, actions, episodes = _read_demos(data, names, images, path, budget)
     stored_spaces = (data.attrs.get("observation_space"), data.attrs.get("action_space"))
     return observations, actions, episodes, env_args, stored_spaces
 
 
-MAX_COMPRESSION_RATIO = 4096
-"""Most a compressed dataset may expand on reading (deflate cannot pass 1032:1); a dataset that declares more
-elements than its stored bytes can hold is damaged, and is refused before memory is allocated for it."""
-
-
-def _read_array(node: Any, name: str, strings: bool = False) -> np.ndarray:
-    """A dataset's values, after checking it is one, holds numbers (or strings) and stores what it declares."""
+def _dataset_node(node: Any, name: str, strings: bool = False) -> h5py.Dataset:
+    """`node`, checked to be a dataset of numbers (or strings) with one row per step."""
     if not isinstance(node, h5py.Dataset):
         raise ValueError(f"{name} is not a dataset (found {type(node).__name__})")
     kind = node.dtype.kind
@@ -440,19 +476,17 @@ def _read_array(node: Any, name: str, strings: bool = False) -> np.ndarray:
         raise ValueError(f"{name} has dtype {node.dtype}; expected {'strings' if strings else 'numbers'}")
     if node.ndim == 0 and not strings:
         raise ValueError(f"{name} is a scalar; expected one row per step")
-    declared = node.size * node.dtype.itemsize
-    stored = node.id.get_storage_size()
-    filtered = node.id.get_create_plist().get_nfilters() > 0
-    if declared > (stored * MAX_COMPRESSION_RATIO if filtered else stored) and node.size > 0:
-        raise ValueError(f"{name} declares shape {node.shape} ({declared:,} bytes) but stores only {stored:,} bytes")
+    return node
+
+
+def _read_array(node: Any, path: Path, name: str, budget: Budget, strings: bool = False) -> np.ndarray:
+    """A dataset's values, after checking it is one, stores what it declares and fits the memory budget."""
+    node = _dataset_node(node, name, strings)
+    compressed = node.id.get_create_plist().get_nfilters() > 0
+    elsewhere = node.external or node.is_virtual  # its bytes live in other files (read only with allow_external)
+    stored = None if elsewhere else node.id.get_storage_size()
+    check_array_decl(path, name, node.shape, node.dtype, budget, stored_bytes=stored, compressed=compressed)
     return node[()]
-
-
-def _check_finite(values: np.ndarray, name: str) -> None:
-    if np.issubdtype(values.dtype, np.floating) and not np.isfinite(values).all():
-        index = np.argwhere(~np.isfinite(values))[0]
-        where = f"step {index[0]}" + (f", dimension {index[1]}" if values.ndim == 2 else "")
-        raise ValueError(f"{name} has a non-finite value ({values[tuple(index)]}) at {where}")
 
 
 def _attr(attrs: h5py.AttributeManager, key: str, kind: type, demo: str) -> Any:
@@ -475,7 +509,7 @@ def is_image(dataset: h5py.Dataset | np.ndarray) -> bool:
     return dataset.dtype == np.uint8 and dataset.ndim == 4
 
 
-def _read_demos(data: h5py.Group, names: list[str], images: bool = True):
+def _read_demos(data: h5py.Group, names: list[str], images: bool, path: Path, budget: Budget):
     obs_parts: dict[str, list[np.ndarray]] = {}
     action_parts: list[np.ndarray] = []
     episodes: list[EpisodeInfo] = []
@@ -485,12 +519,12 @@ def _read_demos(data: h5py.Group, names: list[str], images: bool = True):
         demo = data[name]
         if not isinstance(demo, h5py.Group) or not isinstance(demo.get("obs"), h5py.Group):
             raise ValueError(f"{name} is not a demo group with an obs/ group inside")
-        actions = _read_array(demo.get("actions"), f"{name}/actions")
+        actions = _read_array(demo.get("actions"), path, f"{name}/actions", budget)
         if actions.ndim == 1:
             actions = actions[:, None]
         if actions.ndim != 2:
             raise ValueError(f"{name}/actions has shape {actions.shape}; expected (T, action_dim)")
-        _check_finite(actions, f"{name}/actions")
+        check_finite(path, f"{name}/actions", actions)
         length = len(actions)
         demo_keys = sorted(demo["obs"].keys())
         if keys is None:
@@ -500,13 +534,13 @@ def _read_demos(data: h5py.Group, names: list[str], images: bool = True):
         for key in keys:
             node = demo["obs"].get(key)
             streamed = not images and isinstance(node, h5py.Dataset) and is_image(node)
-            values = node[:0] if streamed else _read_array(node, f"{name}/obs/{key}")
-            steps = len(node) if streamed else len(values)
-            if steps != length:
-                raise ValueError(f"{name}/obs/{key} has {steps} steps but {name}/actions has {length}")
+            if streamed:  # left in the file: only its frame size matters here
+                check_image_size(path, f"{name}/obs/{key}", *node.shape[1:3])
+            values = node[:0] if streamed else _read_array(node, path, f"{name}/obs/{key}", budget)
+            check_lengths(path, {f"{name}/obs/{key}": len(node) if streamed else len(values), f"{name}/actions": length})
             if key in obs_parts and values.shape[1:] != obs_parts[key][0].shape[1:]:
                 raise ValueError(f"{name}/obs/{key} has shape {values.shape[1:]} per step, earlier demos {obs_parts[key][0].shape[1:]}")
-            _check_finite(values, f"{name}/obs/{key}")
+            check_finite(path, f"{name}/obs/{key}", values)
             obs_parts.setdefault(key, []).append(values)
         if action_parts and actions.shape[1] != action_parts[0].shape[1]:
             raise ValueError(f"{name}/actions has {actions.shape[1]} dimensions, earlier demos {action_parts[0].shape[1]}")
@@ -545,27 +579,26 @@ def _compact(spec: dict[str, Any]) -> dict[str, Any]:
 def _stored_space(raw: str | bytes | None) -> spaces.Space | None:
     if raw is None:
         return None
+    description = parse_json(raw, "stored space attribute")
     try:
-        return space_from_json(json.loads(raw))  # `_compact`'s scalar bounds are broadcast over the shape
-    except (json.JSONDecodeError, TypeError, ValueError, RecursionError) as err:
+        return space_from_json(description)  # `_compact`'s scalar bounds are broadcast over the shape
+    except (TypeError, ValueError, RecursionError) as err:
         raise ValueError(f"stored space attribute is not a valid space description ({err}): {str(raw)[:200]}") from None
 
 
-def _resolve_spaces(env_args, stored, observations, actions, use_env):
-    """Per space: stored in the file, else the env's (if importable), else inferred from the data."""
+def _resolve_spaces(env_args, stored, observations, actions, use_env, trusted_modules: Collection[str] = ()):
+    """Per space: stored in the file, else the env's (if registered or its module trusted, and importable),
+    else inferred from the data. An untrusted `module:EnvId` is refused, not imported."""
     obs_space = _stored_space(stored[0])
     action_space = _stored_space(stored[1])
     if obs_space is not None and action_space is not None:
         return obs_space, action_space, "file"
     env_name = env_args.get("env_name")
     if use_env and env_name:
-        kwargs = env_args.get("env_kwargs") or {}
         try:
-            env = gymnasium.make(env_name, **kwargs)
-        except (gymnasium.error.Error, ImportError):
+            env = make_env(env_name, env_args.get("env_kwargs"), trusted_modules=trusted_modules)
+        except UnknownEnvError:
             env = None  # another tool's env that is not installed here: fall back to the data
-        except TypeError as err:  # the env's constructor refuses the stored keyword arguments
-            raise ValueError(f"cannot make {env_name} with the stored env_kwargs {preview(kwargs)}: {err}") from None
         if env is not None:
             env.close()
             return obs_space or env.observation_space, action_space or env.action_space, "env"

@@ -16,10 +16,9 @@ fork, where parent and child would share one file state.
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Collection, Iterable, Iterator
 
 import h5py
 import numpy as np
@@ -27,16 +26,13 @@ import torch
 from gymnasium import spaces
 from torch.utils.data import DataLoader, Dataset
 
+from stochact.data.checks import check_hdf5_links, default_memory_budget, parse_size
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.formats import dataset_format, load_dataset
 from stochact.data.hdf5 import DatasetInfo, _open_hdf5, is_image, load_demonstrations, read_dataset
 from stochact.spaces import ActionSpec, Observation, ObservationSpec
 
-MEMORY_FRACTION = 0.5
-"""Default memory budget as a fraction of the RAM free when training starts: loading reads every demo and then
-concatenates them, so it peaks at about twice the dataset's size."""
-
-_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([kmgt]?)i?b?\s*$", re.IGNORECASE)
+__all__ = ["StreamingConfig", "StreamingDemonstrations", "default_memory_budget", "load_training_data", "parse_size"]
 
 
 @dataclass(frozen=True)
@@ -60,28 +56,21 @@ class StreamingConfig:
             raise ValueError(f"prefetch_factor must be >= 1 batch per worker, got {self.prefetch_factor}")
 
 
-def default_memory_budget() -> int:
-    """`MEMORY_FRACTION` of the RAM free now, in bytes."""
-    return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") * MEMORY_FRACTION)
-
-
-def parse_size(text: str) -> int:
-    """'8G', '512MiB', '1.5GB' or a plain number of bytes -> bytes (K/M/G/T are powers of 1024)."""
-    match = _SIZE.match(text)
-    if match is None:
-        raise ValueError(f"memory budget must be a size like 8G, 512M or a number of bytes, got {text!r}")
-    number, unit = match.groups()
-    return int(float(number) * 1024 ** " kmgt".index(unit.lower() or " "))
-
-
-def dataset_nbytes(path: str | os.PathLike) -> int:
-    """Decoded size of a robomimic-layout file's observations and actions: what loading it whole takes."""
+def dataset_nbytes(path: str | os.PathLike, *, allow_external: bool = False) -> int:
+    """Decoded size of a robomimic-layout file's observations and actions, as declared: what loading it whole
+    takes. Only the file's own nodes are looked at (see `check_hdf5_links`); the reader checks the rest."""
+    path = Path(path)
     total = 0
-    with _open_hdf5(Path(path), "r") as file:  # a missing or corrupt file: its one-line error
-        for demo in file.get("data", {}).values():
-            if isinstance(demo, h5py.Group) and "actions" in demo:
-                entries = [demo["actions"], *demo["obs"].values()]
-                total += sum(entry.size * entry.dtype.itemsize for entry in entries)
+    with _open_hdf5(path, "r") as file:  # a missing or corrupt file: its one-line error
+        try:
+            check_hdf5_links(file, path, allow_external)
+            data = file.get("data")
+            for demo in data.values() if isinstance(data, h5py.Group) else ():
+                obs = demo.get("obs") if isinstance(demo, h5py.Group) else None
+                entries = [demo.get("actions"), *obs.values()] if isinstance(obs, h5py.Group) else []
+                total += sum(entry.size * entry.dtype.itemsize for entry in entries if isinstance(entry, h5py.Dataset))
+        except (KeyError, OSError, RuntimeError) as err:  # h5py's answers to a damaged link or header
+            raise ValueError(f"{path} is damaged or incomplete: {str(err).splitlines()[0] if str(err) else err!r}") from None
     return total
 
 
@@ -161,29 +150,50 @@ class StreamingDemonstrations(Dataset):
         return f"StreamingDemonstrations({len(self)} samples from {self.path}, images {self.image_keys} streamed)"
 
 
-def load_streaming(path: str | os.PathLike, *, use_env: bool = True) -> tuple[StreamingDemonstrations, DatasetInfo]:
-    """A robomimic-layout file with its images left on disk (everything else is read as `load_demonstrations` does)."""
-    observations, actions, info = read_dataset(path, use_env=use_env, images=False)
+def load_streaming(
+    path: str | os.PathLike,
+    *,
+    use_env: bool = True,
+    trusted_modules: Collection[str] = (),
+    allow_external: bool = False,
+    memory_budget: int | None = None,
+) -> tuple[StreamingDemonstrations, DatasetInfo]:
+    """A robomimic-layout file with its images left on disk (everything else is read as `load_demonstrations`
+    does, and only that is charged to `memory_budget`)."""
+    observations, actions, info = read_dataset(
+        path, use_env=use_env, images=False, trusted_modules=trusted_modules, allow_external=allow_external,
+        memory_budget=memory_budget,
+    )
     return StreamingDemonstrations(Path(path), info, observations, actions), info
 
 
 def load_training_data(
-    path: str | os.PathLike, *, streaming: bool | None = None, memory_budget: int | None = None, use_env: bool = True
+    path: str | os.PathLike,
+    *,
+    streaming: bool | None = None,
+    memory_budget: int | None = None,
+    use_env: bool = True,
+    trusted_modules: Collection[str] = (),
+    allow_external: bool = False,
 ) -> tuple[Demonstrations | StreamingDemonstrations, DatasetInfo]:
     """The dataset in memory if its decoded size fits `memory_budget` bytes (default `default_memory_budget()`),
-    else streamed; `streaming` True or False forces either. Only robomimic-layout HDF5 files stream."""
+    else streamed; `streaming` True or False forces either. Only robomimic-layout HDF5 files stream. The same
+    budget bounds what the reader may hold (`stochact.data.checks.Budget`), except that a load forced into
+    memory (`streaming=False`) is bounded by `default_memory_budget()` only."""
+    budget = default_memory_budget() if memory_budget is None else memory_budget
+    if budget < 0:
+        raise ValueError(f"memory budget must be >= 0 bytes, got {budget}")
+    options = {"use_env": use_env, "trusted_modules": trusted_modules, "allow_external": allow_external,
+               "memory_budget": None if streaming is False else budget}
     if dataset_format(path) != "hdf5":
         if streaming:
             raise ValueError(f"{path} is a {dataset_format(path)} dataset; streaming reads robomimic-layout HDF5 files only")
-        return load_dataset(path, use_env=use_env)
+        return load_dataset(path, **options)
     if streaming is None:
-        budget = default_memory_budget() if memory_budget is None else memory_budget
-        if budget < 0:
-            raise ValueError(f"memory budget must be >= 0 bytes, got {budget}")
-        streaming = dataset_nbytes(path) > budget
+        streaming = dataset_nbytes(path, allow_external=allow_external) > budget
     if streaming:
-        return load_streaming(path, use_env=use_env)
-    return load_demonstrations(path, use_env=use_env)
+        return load_streaming(path, **options)
+    return load_demonstrations(path, **options)
 
 
 class _ModelBatch:

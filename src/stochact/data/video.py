@@ -14,6 +14,8 @@ from typing import Iterable
 
 import numpy as np
 
+from stochact.data.checks import Budget, check_image_size
+
 
 @dataclass(frozen=True)
 class VideoConfig:
@@ -80,11 +82,14 @@ class Mp4Writer:
         self.close()
 
 
-def decode_mp4(path: str | os.PathLike, max_side: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def decode_mp4(
+    path: str | os.PathLike, max_side: int | None = None, budget: Budget | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Every frame of the first video stream, (N, H, W, 3) uint8, and its presentation time in seconds, (N,).
 
     With `max_side`, frames are shrunk (area averaging, aspect kept, even sizes) so that the longer side is at
-    most that many pixels: decoding straight to a small size keeps long 640x480 streams in memory.
+    most that many pixels: decoding straight to a small size keeps long 640x480 streams in memory. The stream's
+    frame size is checked before decoding, and each decoded frame (twice: once stacked) is charged to `budget`.
     """
     import av
 
@@ -99,12 +104,18 @@ def decode_mp4(path: str | os.PathLike, max_side: int | None = None) -> tuple[np
         if not container.streams.video:
             raise ValueError(f"{path} holds no video stream")
         stream = container.streams.video[0]
+        check_image_size(path, "video stream", stream.height, stream.width)
         stream.thread_type = "AUTO"
         size = _shrunk_size(stream.height, stream.width, max_side)
         frames, times = [], []
-        for frame in container.decode(stream):
-            frames.append(frame.to_ndarray(format="rgb24", height=size[0], width=size[1], interpolation="AREA"))
-            times.append(float(frame.pts * stream.time_base))
+        try:
+            for frame in container.decode(stream):
+                if budget is not None:
+                    budget.take(path, f"frame {len(frames)}", 2 * size[0] * size[1] * 3)
+                frames.append(frame.to_ndarray(format="rgb24", height=size[0], width=size[1], interpolation="AREA"))
+                times.append(float(frame.pts * stream.time_base))
+        except (av.error.FFmpegError, TypeError) as err:  # a damaged packet, or a frame without a timestamp
+            raise ValueError(f"{path} is damaged: {err}") from None
     if not frames:
         raise ValueError(f"{path} holds no frames")
     order = np.argsort(times, kind="stable")

@@ -13,6 +13,8 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
+from stochact.extras import install_hint
+
 EXTRA = "robots"
 
 
@@ -34,9 +36,7 @@ def require(module: str, package: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise RobotError(
-            f'{package} is not installed (module {module}); install the robots extra: pip install "stochact[{EXTRA}]"'
-        ) from None
+        raise RobotError(f"{package} is not installed (module {module}): {install_hint(EXTRA)}") from None
 
 
 __all__ = ["ArmAlarm", "RobotError", "WorkspaceError", "require"]
