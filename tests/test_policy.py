@@ -138,3 +138,56 @@ def test_a_header_that_lies_about_a_shape_and_non_finite_weights_are_named(saved
     safetensors.torch.save_file(tensors, weights)
     with pytest.raises(ValueError, match=f"{name} holds NaN or infinite values"):
         stochact.load_policy(path)
+
+
+@pytest.mark.parametrize("name, value, match", [
+    ("encoder.obs_std", 0.0, "encoder.obs_std holds 0; a std must be positive"),
+    ("encoder.obs_std", -2.0, "a std must be positive"),
+    ("encoder.trunk.0.weight", 3e38, "NaN or infinite features"),
+    ("encoder.obs_mean", 3e38, "NaN or infinite features"),
+])
+def test_finite_but_useless_weights_are_refused_at_load(saved, name, value, match):
+    import safetensors.torch
+
+    policy, path = saved
+    tensors = {key: t.clone() for key, t in policy.state_dict().items()}
+    tensors[name].fill_(value)
+    safetensors.torch.save_file(tensors, path / "model.safetensors")
+    with pytest.raises(ValueError, match=match) as caught:
+        stochact.load_policy(path)
+    assert str(path) in str(caught.value) and "\n" not in str(caught.value)
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"hidden_sizes": "256"}, "hidden_sizes must be tuple\\[int, ...\\].*got '256'"),
+    ({"hidden_sizes": ()}, "hidden_sizes must be a non-empty list"),
+    ({"hidden_sizes": (16.0,)}, "hidden_sizes must be"),
+    ({"trunk_sizes": "64"}, "trunk_sizes must be"),
+    ({"feature_dim": "128"}, "feature_dim must be int"),
+    ({"min_obs_std": float("nan")}, "min_obs_std must be float"),
+    ({"cnn": "resnet"}, "cnn must be Literal"),
+])
+def test_policy_options_of_the_wrong_type_are_named(options, match):
+    with pytest.raises(ValueError, match=match) as caught:
+        stochact.make_policy("autoregressive", OBS, ACT, **options)
+    assert "\n" not in str(caught.value)
+
+
+def test_layer_sizes_are_checked_where_the_configs_are_built():
+    from stochact.encoders import EncoderConfig
+    from stochact.heads.base import HeadConfig
+
+    with pytest.raises(ValueError, match="hidden_sizes must be a non-empty list of positive whole numbers .*got '256'"):
+        HeadConfig(hidden_sizes="256")
+    with pytest.raises(ValueError, match="got \\[\\]"):
+        HeadConfig(hidden_sizes=[])
+    assert EncoderConfig(trunk_sizes=[]).trunk_sizes == ()  # no trunk: the feature layer reads the inputs directly
+    assert HeadConfig(hidden_sizes=[np.int64(8)]).hidden_sizes == (8,)
+
+
+def test_demonstrations_too_extreme_to_standardise_are_named():
+    policy = stochact.make_policy("autoregressive", OBS, ACT, hidden_sizes=(16,))
+    observations = torch.zeros(4, 3)
+    observations[:, 1] = torch.tensor([3e38, -3e38, 3e38, 3e38])
+    with pytest.raises(ValueError, match="vector observation entry 1 cannot be standardised \\(largest magnitude 3e\\+38\\)"):
+        policy.fit_normalization({None: observations}, torch.zeros(4, 2))

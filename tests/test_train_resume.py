@@ -66,6 +66,7 @@ RESUMED_METHODS = [m for m in stochact.methods() if m != "wgan"]
 RESUMED_RUNS = [(method, ()) for method in RESUMED_METHODS] + [("variational", ("--ema-decay", 0.99))]
 
 
+@pytest.mark.slow  # trains every method twice, in subprocesses killed and resumed
 @pytest.mark.parametrize("method, options", RESUMED_RUNS, ids=lambda value: "-".join(map(str, value)) if isinstance(value, tuple) else value)
 def test_killed_and_resumed_run_matches_an_uninterrupted_one(method, options, dataset, tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT)]),
@@ -113,6 +114,24 @@ def test_resuming_what_cannot_be_resumed_is_a_one_line_error(dataset, tmp_path):
     assert "different settings (lr: 0.001 -> 0.01)" in message
     message = _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--ema-decay", 0.9, "--resume"))
     assert "different settings (ema_decay:" in message
+
+
+def test_a_fresh_run_keeps_the_earlier_checkpoint_until_its_own_first_one(dataset, tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    assert _train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--val-fraction", 0.2, "--val-every", 5,
+                  "--no-progress").exit_code == 0
+    assert (run / checkpoint.BEST).is_dir()
+    seen, save = [], checkpoint.save
+
+    def spy(run_dir, *args, **kwargs):
+        seen.append((checkpoint.saved_step(run_dir), (run_dir / checkpoint.BEST).is_dir()))
+        save(run_dir, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint, "save", spy)
+    assert _train(dataset, "-m", "independent", "--out", run, "--steps", 30, "--checkpoint-every", 10,
+                  "--no-progress").exit_code == 0
+    assert seen == [(20, True), (10, False), (20, False)]  # the earlier run's, until the first new one replaces it
+    assert checkpoint.saved_step(run) == 30 and not (run / checkpoint.BEST).exists()
 
 
 def test_a_weight_average_decay_outside_0_1_is_a_one_line_error(dataset, tmp_path):

@@ -27,6 +27,7 @@ from typing import Any, Callable, Iterator
 import torch
 
 from stochact.averaging import WeightAverage
+from stochact.outputs import atomic_open, write_text
 from stochact.policy import Policy, load_policy
 
 DEFAULT_CHECKPOINT_EVERY = 500
@@ -65,11 +66,12 @@ def saved_step(run_dir: str | os.PathLike) -> int | None:
     return json.loads(path.read_text())["step"] if path.is_file() else None
 
 
-def clear(run_dir: str | os.PathLike) -> None:
-    """Remove the checkpoints of a previous run, so a fresh run's `best` is never an older run's."""
-    for name in (LAST, BEST):
-        for path in (Path(run_dir) / name, *_sidecars(Path(run_dir) / name)):
-            shutil.rmtree(path, ignore_errors=True)
+def remove_best(run_dir: str | os.PathLike) -> None:
+    """Remove a previous run's `best`, so that a fresh run's `best` is never an older run's; `train` calls it once
+    the fresh run's first checkpoint is complete."""
+    directory = Path(run_dir) / BEST
+    for path in (directory, *_sidecars(directory)):
+        _remove(path)
 
 
 def save(
@@ -92,8 +94,9 @@ def save(
 
     def write(directory: Path) -> None:
         policy.save(directory)
-        torch.save(state, directory / STATE_FILE)
-        (directory / PROGRESS_FILE).write_text(json.dumps(record))
+        with atomic_open(directory / STATE_FILE, "wb") as file:
+            torch.save(state, file)
+        write_text(directory / PROGRESS_FILE, json.dumps(record))
 
     _write_folder(run_dir / LAST, write)
 
@@ -101,7 +104,7 @@ def save(
 def save_best(run_dir: Path, policy: Policy, best: dict[str, Any]) -> None:
     def write(directory: Path) -> None:
         policy.save(directory)
-        (directory / BEST_FILE).write_text(json.dumps(best, indent=2))
+        write_text(directory / BEST_FILE, json.dumps(best, indent=2))
 
     _write_folder(run_dir / BEST, write)
 
@@ -174,14 +177,22 @@ def _write_folder(directory: Path, write: Callable[[Path], None]) -> None:
     complete, never half-written."""
     new, old = _sidecars(directory)
     _recover(directory)
-    shutil.rmtree(new, ignore_errors=True)
+    _remove(new)
     new.mkdir(parents=True)
     write(new)
-    shutil.rmtree(old, ignore_errors=True)
-    if directory.exists():
+    _remove(old)
+    if directory.exists() or directory.is_symlink():
         os.replace(directory, old)
     os.replace(new, directory)
-    shutil.rmtree(old, ignore_errors=True)
+    _remove(old)
+
+
+def _remove(path: Path) -> None:
+    """Delete a file or folder tree if present; a symbolic link is removed itself, never what it points to."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    elif path.is_dir():
+        shutil.rmtree(path)
 
 
 def _recover(directory: Path) -> None:

@@ -11,11 +11,14 @@ episode boundaries) and `ChunkActor`, which keeps each env slot's pending action
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+
+from stochact.history import ObservationHistory, episode_bounds
 
 if TYPE_CHECKING:
     from stochact.policy import Policy
@@ -38,10 +41,16 @@ class ChunkConfig:
     categorical ones the weighted vote (ties: the lowest category). None: no ensembling, each chunk's own actions."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.chunk_size, int) or not 1 <= self.chunk_size <= 1024:
-            raise ValueError(f"chunk_size must be in [1, 1024], got {self.chunk_size}")
-        if self.execute_steps is not None and (not isinstance(self.execute_steps, int) or not 1 <= self.execute_steps <= self.chunk_size):
-            raise ValueError(f"execute_steps must be None or in [1, chunk_size={self.chunk_size}], got {self.execute_steps}")
+        if not _is_whole(self.chunk_size) or not 1 <= self.chunk_size <= 1024:
+            raise ValueError(f"chunk_size must be in [1, 1024], a whole number, got {self.chunk_size!r}")
+        self.chunk_size = int(self.chunk_size)
+        if self.execute_steps is not None:
+            if not _is_whole(self.execute_steps) or not 1 <= self.execute_steps <= self.chunk_size:
+                raise ValueError(
+                    f"execute_steps must be None or in [1, chunk_size={self.chunk_size}], a whole number, got "
+                    f"{self.execute_steps!r}"
+                )
+            self.execute_steps = int(self.execute_steps)
         if self.temporal_ensemble is not None:
             if not isinstance(self.temporal_ensemble, (int, float)) or not math.isfinite(self.temporal_ensemble):
                 raise ValueError(f"temporal_ensemble must be a finite weight decay m or None, got {self.temporal_ensemble}")
@@ -56,6 +65,10 @@ class ChunkConfig:
         return 1 if self.temporal_ensemble is not None else self.chunk_size
 
 
+def _is_whole(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
 def chunk_rows(episode_index: np.ndarray, chunk_size: int) -> np.ndarray:
     """(N, H) dataset rows of each sample's chunk: sample t's chunk is rows t .. t + H - 1 of its own episode, the
     episode's last row repeated where the episode ends first (its robot holds the last command, as ACT pads).
@@ -63,17 +76,8 @@ def chunk_rows(episode_index: np.ndarray, chunk_size: int) -> np.ndarray:
     `episode_index` gives each row's episode (`DatasetInfo.episode_index()`); each episode's rows must be
     consecutive and in time order, as every stochact dataset stores them.
     """
-    episode_index = np.asarray(episode_index)
-    if episode_index.ndim != 1:
-        raise ValueError(f"episode_index must be one episode per row (N,), got shape {episode_index.shape}")
-    new_run = np.ones(len(episode_index), dtype=bool)
-    new_run[1:] = episode_index[1:] != episode_index[:-1]
-    starts = np.flatnonzero(new_run)  # first row of each run of one episode
-    if len(np.unique(episode_index[starts])) != len(starts):
-        raise ValueError("episode_index must keep each episode's rows together, in time order")
-    ends = np.append(starts[1:], len(episode_index)) - 1  # last row of each run
-    last_row = np.repeat(ends, np.diff(np.append(starts, len(episode_index))))  # (N,)
-    rows = np.arange(len(episode_index))[:, None] + np.arange(chunk_size)  # (N, H)
+    _, last_row = episode_bounds(episode_index)
+    rows = np.arange(len(last_row))[:, None] + np.arange(chunk_size)  # (N, H)
     return np.minimum(rows, last_row[:, None])
 
 
@@ -95,7 +99,10 @@ class ChunkActor:
     A slot draws a fresh chunk when it has executed `steps_per_chunk` actions of its last one (or was just reset);
     only those slots' observations go to the policy, in one batch. With temporal ensembling each slot keeps the
     chunks drawn in its last H steps and executes their weighted combination (`ChunkConfig.temporal_ensemble`).
-    For chunk_size 1 every slot draws every step, so the actions are exactly `policy.sample`'s.
+    For chunk_size 1 every slot draws every step, so the actions are exactly `policy.sample`'s. A policy that reads
+    H > 1 observations (`EncoderConfig.n_obs_steps`) gets each slot's last H (`stochact.history`), kept every step
+    whether or not the slot draws. A head that keeps one latent per episode (`Policy.keeps_episode_latent`) gets
+    each slot's, drawn at the slot's first step after a reset.
     """
 
     def __init__(self, policy: Policy, num_envs: int):
@@ -106,26 +113,48 @@ class ChunkActor:
         self.num_envs = num_envs
         self._categorical = policy.action_spec.categorical_mask
         self._chunks: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(num_envs)]  # per slot: (age, (H, D))
+        self._history = ObservationHistory(policy.n_obs_steps, num_envs) if policy.n_obs_steps > 1 else None
+        # A head that keeps one latent per episode (`Policy.keeps_episode_latent`) draws it at each slot's first step.
+        self._latents: list[torch.Tensor | None] | None = [None] * num_envs if policy.keeps_episode_latent else None
 
     def reset(self, slot: int) -> None:
-        """Forget `slot`'s pending actions: its env starts a new episode, so its next `act` draws a fresh chunk."""
+        """Forget `slot`'s pending actions and observations: its env starts a new episode, so its next `act` draws a
+        fresh chunk from that episode's first observation."""
         self._chunks[slot] = []
+        if self._history is not None:
+            self._history.reset(slot)
+        if self._latents is not None:
+            self._latents[slot] = None
 
     def act(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
         """One action per slot for the batch of `num_envs` observations, in the action space's dtype and layout."""
         if (size := _batch_size(observations)) != self.num_envs:
             raise ValueError(f"the actor acts in {self.num_envs} env slots but got {size} observations")
+        if self._history is not None:
+            observations = self._history.push(observations)  # (num_envs, H, *obs)
         every = self.config.steps_per_chunk
         due = [slot for slot, chunks in enumerate(self._chunks) if not chunks or chunks[-1][0] >= every]
         if due:
             subset = observations if len(due) == self.num_envs else _rows(observations, due)
-            drawn = self.policy.draw_chunks(subset, generator)  # (len(due), H, D), model layout
+            if self._latents is None:
+                drawn = self.policy.draw_chunks(subset, generator)  # (len(due), H, D), model layout
+            else:
+                drawn = self.policy.draw_chunks(subset, generator, latent=self._episode_latents(due, subset, generator))
             for slot, chunk in zip(due, drawn):
                 kept = self._live(slot) if self.config.temporal_ensemble is not None else []
                 self._chunks[slot] = [*kept, (0, chunk)]
         actions = np.stack([self._action(self._live(slot)) for slot in range(self.num_envs)])  # (num_envs, D)
         self._chunks = [[(age + 1, chunk) for age, chunk in chunks] for chunks in self._chunks]
         return self.policy.action_spec.from_model(actions)
+
+    def _episode_latents(self, due: list[int], observations: Observation, generator: torch.Generator | None) -> torch.Tensor:
+        """The kept latents of slots `due` (whose observations these are), drawn for slots starting an episode."""
+        fresh = [i for i, slot in enumerate(due) if self._latents[slot] is None]
+        if fresh:
+            drawn = self.policy.draw_latent(_rows(observations, fresh), generator)
+            for i, latent in zip(fresh, drawn):
+                self._latents[due[i]] = latent
+        return torch.stack([self._latents[slot] for slot in due])
 
     def _live(self, slot: int) -> list[tuple[int, np.ndarray]]:
         """`slot`'s chunks that still cover the current step (age < H), oldest first."""

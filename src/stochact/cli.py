@@ -11,8 +11,10 @@ A dataset is a robomimic-layout HDF5 file, a LeRobot v3.0 folder or a Minari dat
 (`stochact.data.formats`).
 
 User errors (unknown task or method, missing or corrupt dataset, checkpoint that does not fit the task,
-unwritable output) end in one line `error: ...` on stderr and exit status 1, never a traceback; anything
-else is a bug and keeps its traceback.
+unwritable output, a non-finite number, a missing optional dependency, named with the extra that installs it) end
+in one line `error: ...` on stderr and exit status 1, never a traceback; anything else is a bug and keeps its
+traceback. Every output file is written by a rename into place (`stochact.outputs`), and `train` does not write
+into a folder that holds anything but a finished run without --overwrite.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import contextlib
 import importlib
 import importlib.util
 import json
+import math
 import os
 from functools import partial
 from pathlib import Path
@@ -30,7 +33,11 @@ import gymnasium
 import typer
 
 import stochact
-from stochact.checkpoint import BEST, BEST_FILE, DEFAULT_CHECKPOINT_EVERY
+from stochact.checkpoint import BEST, BEST_FILE, DEFAULT_CHECKPOINT_EVERY, LAST
+from stochact.envs.trust import module_of, trust_modules
+from stochact.extras import extra_for, install_hint
+from stochact.outputs import write_text
+from stochact.policy import CONFIG_FILE
 from stochact.validation import ValidationConfig
 
 app = typer.Typer(
@@ -45,6 +52,9 @@ TASK_FILE = "task.json"
 """Written by `train` beside the checkpoint: the dataset's env_args, so `eval` knows the task."""
 EVAL_FILE = "eval.json"
 METRICS_FILE = "metrics.jsonl"
+DEFAULT_BATCH_SIZE = 64
+"""`train`'s batch when --batch-size is not given, whatever the dataset's size (rows are drawn with replacement); a
+--batch-size given must not exceed the dataset's samples."""
 
 EXPERT_OPTIONS_HELP = (
     'JSON settings of the scripted demonstrator, e.g. \'{"OVERSHOOT": 0.5}\' for FetchPickAndPlace (its upper-case '
@@ -56,16 +66,41 @@ SUCCESS_KEY_HELP = (
 )
 SUCCESS_REWARD_HELP = "Count an episode as successful once a step's reward reaches this (instead of an info key)."
 DATASET_HELP = "Dataset: robomimic-layout HDF5 file, LeRobot v3.0 folder or Minari dataset folder."
+MAX_FPS = 1000
+"""Highest frame rate `export` writes: far above any camera or control rate, and within every reader's integers."""
 ANALYZE_MAX_SIDE = 64
 """`analyze` decodes LeRobot video at most this large: its features are 8x8 block averages anyway."""
 
 _USER_ERRORS = (ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
 
+TRUST_HELP = (
+    "Let env ids that the dataset or run names import this module (ids of the form module:EnvId run its code); "
+    "repeatable. stochact and gymnasium_robotics are trusted already."
+)
+ALLOW_EXTERNAL_HELP = (
+    "Read an HDF5 file's external links, external raw storage and virtual datasets: bytes outside the file, "
+    "refused by default."
+)
+MEMORY_BUDGET_HELP = "Most bytes the dataset's arrays may take in memory, e.g. 8G (default: half of the RAM free now)."
+
+MAX_JSON_DEPTH = 16
+"""Deepest nesting of a JSON option (--env-kwargs, --policy-kwargs, --expert-options); settings are flat or nearly."""
+
 
 @contextlib.contextmanager
-def _one_line_errors() -> Iterator[None]:
+def _one_line_errors(command: str = "") -> Iterator[None]:
+    """Turn a user error inside the block into one line `error: ...` and exit status 1; a missing optional
+    dependency is named with the extra that installs it (`command` names the command that needed it)."""
     try:
         yield
+    except ModuleNotFoundError as err:
+        missing = extra_for(err)
+        if missing is None:
+            raise
+        module, extra = missing
+        who = " ".join(filter(None, ("stochact", command)))
+        typer.echo(f"error: {who} needs the {extra} extra (module {module} is missing): {install_hint(extra)}", err=True)
+        raise typer.Exit(1) from None
     except _USER_ERRORS as err:
         message = str(err).splitlines()[0] if str(err) else type(err).__name__
         typer.echo(f"error: {message}", err=True)
@@ -76,10 +111,52 @@ def _json_object(text: str, option: str) -> dict[str, Any]:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as err:
-        raise ValueError(f"{option} must be a JSON object, got {text!r} ({err})") from None
+        raise ValueError(f"{option} must be a JSON object, got {_preview(text)} ({err})") from None
+    except RecursionError:
+        raise ValueError(f"{option} is nested deeper than {MAX_JSON_DEPTH} levels; pass a flat JSON object") from None
     if not isinstance(value, dict):
-        raise ValueError(f"{option} must be a JSON object, got {text!r}")
+        raise ValueError(f"{option} must be a JSON object, got {_preview(text)}")
+    if _depth(value) > MAX_JSON_DEPTH:
+        raise ValueError(f"{option} is nested deeper than {MAX_JSON_DEPTH} levels; pass a flat JSON object")
     return value
+
+
+def _preview(text: str, limit: int = 80) -> str:
+    return repr(text if len(text) <= limit else text[:limit] + "...")
+
+
+def _depth(value: Any) -> int:
+    """Nesting depth of a parsed JSON value (a scalar is 0), counted without recursion."""
+    deepest, level = 0, [(value, 0)]
+    while level:
+        item, depth = level.pop()
+        deepest = max(deepest, depth)
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else ()
+        level.extend((child, depth + 1) for child in children)
+    return deepest
+
+
+def _trust(modules: list[str] | None, *typed_env_ids: str | None) -> None:
+    """Trust, for this run and the env processes it starts, the modules the user named and the modules of the env
+    ids the user typed (a command line is the user asking; a file is not)."""
+    trust_modules([*(modules or ()), *filter(None, (module_of(i) for i in typed_env_ids if i))])
+
+
+def _finite(**options: float | None) -> None:
+    """Refuse a non-finite value for any float option (click accepts "nan" and "inf" as floats)."""
+    for name, value in options.items():
+        if value is not None and not math.isfinite(value):
+            raise ValueError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
+
+
+MAX_SEED = 2**32 - 1
+"""Largest --seed: numpy's legacy seeding, which some Gymnasium tasks use, takes 32-bit seeds."""
+
+
+def _check_seed(seed: int, count: int = 1) -> None:
+    """Refuse a --seed whose `count` consecutive seeds (one per episode) leave [0, MAX_SEED]."""
+    if not 0 <= seed <= seed + count - 1 <= MAX_SEED:
+        raise ValueError(f"--seed {seed} with {count} seed(s) after it leaves the seeds' range [0, {MAX_SEED}]")
 
 
 def _writable_dir(path: Path) -> Path:
@@ -87,11 +164,26 @@ def _writable_dir(path: Path) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / f".stochact-write-test-{os.getpid()}"  # per process: torchrun's processes probe together
-        probe.write_text("")
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600))
         probe.unlink()
     except OSError as err:
         raise OSError(f"cannot write to output folder {path}: {err.strerror or err}") from None
     return path
+
+
+def _check_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse to train into a folder that holds something other than a finished stochact run (whose outputs a new
+    run replaces one by one), unless --overwrite: a typo in --out must not turn someone's data into a run folder."""
+    if overwrite or not out.is_dir():
+        return
+    if resume:
+        return  # `stochact.checkpoint.restore` says what is missing
+    if (out / TASK_FILE).is_file() and (out / CONFIG_FILE).is_file():
+        return
+    if (out / LAST).is_dir():
+        raise ValueError(f"{out} holds an unfinished run: pass --resume to continue it, or --overwrite to start again")
+    if any(out.iterdir()):
+        raise ValueError(f"{out} is not empty and holds no finished stochact run; pick a new --out, or pass --overwrite")
 
 
 @app.command()
@@ -108,10 +200,11 @@ def collect(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Record the task's scripted demonstrator into a robomimic-layout HDF5 dataset."""
-    from stochact.data.collect import collect as run_collect
-    from stochact.success import SuccessConfig
+    with _one_line_errors("collect"):
+        from stochact.data.collect import collect as run_collect
+        from stochact.success import SuccessConfig
 
-    with _one_line_errors():
+        _check_seed(seed, episodes)
         kwargs = _json_object(env_kwargs, "--env-kwargs")
         options = _json_object(expert_options, "--expert-options")
         success = SuccessConfig(success_key, success_reward)
@@ -140,7 +233,11 @@ def train(
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the checkpoint, metrics and task."),
     steps: int = typer.Option(2000, min=1, help="Gradient steps."),
     seed: int = typer.Option(0, help="Seeds the weights and the batches."),
-    batch_size: int = typer.Option(64, min=1),
+    batch_size: Optional[int] = typer.Option(
+        None, min=1,
+        help=f"Samples per gradient step, drawn with replacement, at most the dataset's sample count (default: "
+        f"{DEFAULT_BATCH_SIZE}, whatever the dataset's size).",
+    ),
     lr: float = typer.Option(1e-3, min=0.0),
     ema_decay: Optional[float] = typer.Option(
         None, help="Save the moving average of the weights with this decay (e.g. 0.995) instead of the last step's.",
@@ -156,11 +253,16 @@ def train(
     resume: bool = typer.Option(
         False, "--resume", help="Continue the run in --out from its last checkpoint (same dataset and options)."
     ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite",
+        help="Train into --out even when it holds files other than a finished stochact run (its last/ and best/ "
+        "are replaced; other files are left as they are).",
+    ),
     val_fraction: float = typer.Option(
         0.0, min=0.0, max=0.99,
         help="Share of the episodes held out for the validation loss that picks --out/best (e.g. 0.1). Default 0: "
         "train on every episode, as with the paper's 10-15 demonstrations, where keeping the best by validation "
-        "loss did not help (README).",
+        "loss did not help (docs/results/README.md).",
     ),
     val_every: int = typer.Option(ValidationConfig.every, min=1, help="Steps between validation losses."),
     rollout_every: Optional[int] = typer.Option(
@@ -177,6 +279,8 @@ def train(
         None, help="Largest dataset to load whole, e.g. 8G (default: half of the RAM free now)."
     ),
     workers: int = typer.Option(2, min=0, help="Reader processes for a streamed dataset (0: read in the training process)."),
+    trust_env_module: Optional[list[str]] = typer.Option(None, help=TRUST_HELP),
+    allow_external_storage: bool = typer.Option(False, help=ALLOW_EXTERNAL_HELP),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train one method on a dataset; writes the final policy, metrics.jsonl and task.json to --out, the latest
@@ -186,26 +290,40 @@ def train(
     --batch-size samples and rank 0 writes the outputs (docs/scaling.md).
     """
     from stochact import distributed
-    from stochact.data.streaming import StreamingConfig, load_training_data, parse_size
 
-    with _one_line_errors(), distributed.process_group():
+    with _one_line_errors("train"), distributed.process_group():
+        from stochact.data.streaming import StreamingConfig, load_training_data, parse_size
+        from stochact.evaluate import demonstration_mode_counts
+
         if method not in stochact.methods():
             raise ValueError(f"unknown method {method!r}; known methods: {', '.join(stochact.methods())}")
+        _finite(lr=lr, ema_decay=ema_decay, val_fraction=val_fraction)
+        _check_seed(seed)
+        options = _json_object(policy_kwargs, "--policy-kwargs")
+        if distributed.is_main():  # the others would find rank 0's first files there
+            _check_run_folder(out, resume, overwrite)
         _writable_dir(out)
         if tensorboard is not None:
             _writable_dir(tensorboard)
             if importlib.util.find_spec("tensorboard") is None:
-                raise ValueError("--tensorboard needs the tensorboard package: pip install 'stochact[formats]'")
-        options = _json_object(policy_kwargs, "--policy-kwargs")
+                raise ModuleNotFoundError("tensorboard", name="tensorboard")
+        _trust(trust_env_module)
         budget = parse_size(memory_budget) if memory_budget is not None else None
-        demos, info = load_training_data(dataset, streaming=streaming, memory_budget=budget)
+        demos, info = load_training_data(
+            dataset, streaming=streaming, memory_budget=budget, allow_external=allow_external_storage
+        )
+        if batch_size is not None and batch_size > len(demos):  # rather than allocate a batch of that many rows
+            raise ValueError(
+                f"--batch-size {batch_size} is larger than {dataset}'s {len(demos)} samples; pass at most {len(demos)}"
+            )
         validation = _validation_config(info.env_args, val_fraction, val_every, rollout_every, rollout_episodes)
         policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **options)
         history = stochact.train(
-            policy, demos, steps=steps, batch_size=batch_size, seed=seed, lr=lr, log_path=out / METRICS_FILE,
-            progress=progress, tensorboard_dir=tensorboard, episode_index=info.episode_index(), validation=validation,
-            checkpoint_dir=out, checkpoint_every=checkpoint_every, resume=resume,
-            streaming=StreamingConfig(num_workers=workers), ema_decay=ema_decay,
+            policy, demos, steps=steps, batch_size=batch_size or DEFAULT_BATCH_SIZE, seed=seed, lr=lr,
+            log_path=out / METRICS_FILE, progress=progress, tensorboard_dir=tensorboard,
+            episode_index=info.episode_index(), validation=validation, checkpoint_dir=out,
+            checkpoint_every=checkpoint_every, resume=resume, streaming=StreamingConfig(num_workers=workers),
+            ema_decay=ema_decay,
         )
         if not distributed.is_main():
             return
@@ -220,10 +338,11 @@ def train(
             "seed": seed,
             "val_fraction": val_fraction,
             "policy_kwargs": options,
+            "demonstration_modes": demonstration_mode_counts(episode.mode for episode in info.episodes),
         }
         for folder in (out, out / BEST):
-            if folder.is_dir():
-                (folder / TASK_FILE).write_text(json.dumps(task, indent=2) + "\n")
+            if folder.is_dir() and not folder.is_symlink():  # a `best` of this run is a folder of its own
+                write_text(folder / TASK_FILE, json.dumps(task, indent=2) + "\n")
     best = f"; best by {_best_summary(out / BEST)}" if (out / BEST).is_dir() else ""
     typer.echo(
         f"trained {method} for {steps} steps on {len(demos)} samples (final loss {history[-1]['loss']:.4f}); "
@@ -260,10 +379,19 @@ def read_task(directory: Path) -> dict[str, Any]:
         raise FileNotFoundError(f"{path} is missing; train the checkpoint with `stochact train` (it records the task)")
     try:
         task = json.loads(path.read_text())
-        if not isinstance(task["env_args"], dict):
+        env_args = task["env_args"]
+        if not isinstance(env_args, dict):
             raise TypeError("env_args is not an object")
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise ValueError(f"{path} is damaged ({err}); retrain or fix its env_args") from None
+        for name, kind in (("env_name", str), ("env_kwargs", dict), ("expert_options", dict)):
+            if env_args.get(name) is not None and not isinstance(env_args[name], kind):
+                raise TypeError(f"env_args.{name} is not a {'string' if kind is str else 'JSON object'}")
+        modes = task.get("demonstration_modes")
+        if modes is not None and not (isinstance(modes, dict) and all(
+            isinstance(count, int) and not isinstance(count, bool) and count >= 0 for count in modes.values()
+        )):
+            raise TypeError("demonstration_modes is not an object of episode counts")
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, RecursionError) as err:
+        raise ValueError(f"{path} is damaged ({type(err).__name__}: {str(err)[:100]}); retrain or fix its env_args") from None
     return task
 
 
@@ -290,6 +418,7 @@ def eval_command(
     expert_options: Optional[str] = typer.Option(
         None, help=EXPERT_OPTIONS_HELP + " The fidelity check's demonstrator (default: the dataset's)."
     ),
+    trust_env_module: Optional[list[str]] = typer.Option(None, help=TRUST_HELP),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Roll a trained policy out in its task; writes eval.json beside the checkpoint and prints a summary.
@@ -297,12 +426,15 @@ def eval_command(
     Under torchrun the processes share the episodes and rank 0 writes the report (docs/scaling.md).
     """
     from stochact import distributed
-    from stochact.data.formats import load_dataset
-    from stochact.evaluate import FidelityConfig, evaluate
-    from stochact.success import SuccessConfig
 
-    with _one_line_errors(), distributed.process_group():
+    with _one_line_errors("eval"), distributed.process_group():
+        from stochact.data.formats import load_dataset
+        from stochact.evaluate import FidelityConfig, evaluate
+        from stochact.success import SuccessConfig
+
+        _check_seed(seed, episodes + 2)  # the fidelity and video passes seed their generators with seed + 1, + 2
         success = SuccessConfig(success_key, success_reward)
+        _trust(trust_env_module, env)
         task = read_task(directory)
         env_args = task["env_args"]
         env_name = env or env_args.get("env_name")
@@ -337,6 +469,7 @@ def eval_command(
             fidelity=FidelityConfig() if fidelity else None,
             expert_fn=partial(stochact.make_expert, options=options),
             demonstrations=demonstrations,
+            demonstration_modes=task.get("demonstration_modes"),
             progress=progress,
         )
         if not distributed.is_main():
@@ -352,19 +485,23 @@ def analyze(
     out: Optional[Path] = typer.Option(
         None, "--out", "-o", help="Folder for report.html, the histograms and stochasticity.json."
     ),
+    memory_budget: Optional[str] = typer.Option(None, help=MEMORY_BUDGET_HELP),
+    trust_env_module: Optional[list[str]] = typer.Option(None, help=TRUST_HELP),
+    allow_external_storage: bool = typer.Option(False, help=ALLOW_EXTERNAL_HELP),
 ) -> None:
     """Is the dataset stochastic given the observation, and are its action dimensions independent?"""
-    from stochact.analysis.page import write_report
-    from stochact.analysis.stochasticity import analyze as run_analyze
-    from stochact.data.formats import load_dataset
+    with _one_line_errors("analyze"):
+        from stochact.analysis.page import write_report
+        from stochact.analysis.stochasticity import analyze as run_analyze
 
-    with _one_line_errors():
         if out is not None:
             _writable_dir(out)
-        demos, info = load_dataset(dataset, max_side=ANALYZE_MAX_SIDE)
+        _trust(trust_env_module)
+        demos, info = _load_dataset(dataset, memory_budget, allow_external_storage, max_side=ANALYZE_MAX_SIDE)
         report = run_analyze(demos, out, action_space=info.action_space, episode_index=info.episode_index())
         page = write_report(report, out, str(dataset)) if out is not None else None
     typer.echo(report.verdict)
+    typer.echo(f"analysis: {report.seconds:.1f} s")
     if page is not None:
         typer.echo(f"report: {page}")
 
@@ -378,41 +515,61 @@ def export(
         None, min=1, help="Frames per second (default: the source's LeRobot fps, else the env's control rate)."
     ),
     task: str = typer.Option("", help="Language instruction stored as every frame's task."),
+    memory_budget: Optional[str] = typer.Option(None, help=MEMORY_BUDGET_HELP),
+    trust_env_module: Optional[list[str]] = typer.Option(None, help=TRUST_HELP),
+    allow_external_storage: bool = typer.Option(False, help=ALLOW_EXTERNAL_HELP),
 ) -> None:
     """Write a dataset in another tool's format (LeRobot v3.0: parquet, MP4 video, JSON metadata)."""
-    from stochact.data.formats import dataset_format, load_dataset
-    from stochact.data.lerobot import export_lerobot, read_info
+    with _one_line_errors("export"):
+        from stochact.data.formats import dataset_format
+        from stochact.data.lerobot import export_lerobot, read_info
 
-    with _one_line_errors():
         if fmt != "lerobot":
             raise ValueError(f"unknown export format {fmt!r}; known formats: lerobot")
-        demos, info = load_dataset(dataset)
+        if fps is not None and fps > MAX_FPS:
+            raise ValueError(f"--fps must be at most {MAX_FPS} frames per second, got {fps}")
+        _trust(trust_env_module)
+        demos, info = _load_dataset(dataset, memory_budget, allow_external_storage)
         if fps is None:
-            fps = int(read_info(dataset)["fps"]) if dataset_format(dataset) == "lerobot" else _control_rate(info.env_name, info.env_kwargs)
+            source_fps = read_info(dataset)["fps"] if dataset_format(dataset) == "lerobot" else _control_rate(info)
+            fps = max(1, round(source_fps))  # LeRobot stores a whole number of frames per second
+            if fps != source_fps:
+                typer.echo(f"note: {dataset} runs at {source_fps:g} fps; exported at {fps} fps (pass --fps to choose)",
+                           err=True)
         export_lerobot(demos, info, out, fps=fps, task=task)
     typer.echo(f"wrote {len(info.episodes)} episodes ({len(demos)} frames at {fps} fps) as a LeRobot v3.0 dataset to {out}")
 
 
-def _control_rate(env_name: str | None, env_kwargs: dict[str, Any]) -> int:
+def _load_dataset(dataset: Path, memory_budget: str | None, allow_external: bool, **options: Any):
+    from stochact.data.formats import load_dataset
+    from stochact.data.streaming import parse_size
+
+    budget = parse_size(memory_budget) if memory_budget is not None else None
+    return load_dataset(dataset, memory_budget=budget, allow_external=allow_external, **options)
+
+
+def _control_rate(info) -> float:
     """Steps per second of the dataset's env (its render_fps, else 1 / dt)."""
-    if not env_name:
+    from stochact.envs import make_env
+
+    if not info.env_name:
         raise ValueError("the dataset names no environment to take the frame rate from; pass --fps")
     try:
-        env = gymnasium.make(env_name, **env_kwargs)
-    except (gymnasium.error.Error, ImportError) as err:
-        raise ValueError(f"cannot make {env_name} to take the frame rate from ({err}); pass --fps") from None
+        env = make_env(info.env_name, info.env_kwargs)
+    except ValueError as err:
+        raise ValueError(f"cannot make {info.env_name} to take the frame rate from ({err}); pass --fps") from None
     try:
         rate = env.metadata.get("render_fps") or 1 / getattr(env.unwrapped, "dt")
     except AttributeError:
-        raise ValueError(f"{env_name} declares neither render_fps nor dt; pass --fps") from None
+        raise ValueError(f"{info.env_name} declares neither render_fps nor dt; pass --fps") from None
     finally:
         env.close()
-    return max(1, round(rate))
+    return float(rate)
 
 
 # Commands that live in other modules, each exposing `register(app)`: teleoperation and the car link
 # and the paper reproduction. A module not present in this install is skipped.
-PLUGINS = ("stochact.link.cli", "stochact.reproduce")
+PLUGINS = ("stochact.link.cli", "stochact.reproduce", "stochact.robots.cli")
 
 
 def _register_plugins() -> None:

@@ -6,9 +6,10 @@ are normalised with statistics from the demonstrations and concatenated, and an 
 
 from __future__ import annotations
 
+import numbers
 import re
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -76,20 +77,20 @@ class EncoderConfig:
     "[start:stop]" (a plain Box observation). For inputs that give away the demonstrator's last action: a policy that
     reads its own velocity can learn that standing still means done (copycat behaviour, de Haan et al.'s causal
     confusion), and a stochastic policy that once draws "stop" then stays stopped."""
+    n_obs_steps: int = 1
+    """H: observations the encoder reads, the current one and the H - 1 before it (`stochact.history`), for a
+    demonstrator that is not Markov in the observation. Each is encoded as one observation is (images through the
+    same CNN), and the trunk reads all H side by side. 1: the current observation only."""
 
     def __post_init__(self) -> None:
-        self.trunk_sizes = tuple(int(s) for s in self.trunk_sizes)
+        self.trunk_sizes = layer_sizes("trunk_sizes", self.trunk_sizes, allow_empty=True)
         if self.cnn not in CNN_LAYOUTS:
             raise ValueError(f"cnn must be one of {sorted(CNN_LAYOUTS)}, got {self.cnn!r}")
         if self.cnn_channels is None:
             self.cnn_channels = CNN_LAYOUTS[self.cnn].channels
-        self.cnn_channels = tuple(int(c) for c in self.cnn_channels)
+        self.cnn_channels = layer_sizes("cnn_channels", self.cnn_channels, allow_empty=False)
         if self.feature_dim < 1:
             raise ValueError(f"feature_dim must be >= 1, got {self.feature_dim}")
-        if any(s < 1 for s in self.trunk_sizes):
-            raise ValueError(f"trunk_sizes must be positive, got {self.trunk_sizes}")
-        if not self.cnn_channels or any(c < 1 for c in self.cnn_channels):
-            raise ValueError(f"cnn_channels must be a non-empty tuple of positive ints, got {self.cnn_channels}")
         if self.min_obs_std < 0:
             raise ValueError(f"min_obs_std must be >= 0, got {self.min_obs_std}")
         if self.random_shift < 0:
@@ -98,10 +99,23 @@ class EncoderConfig:
             raise ValueError(f"image_pooling must be 'flatten' or 'spatial_softmax', got {self.image_pooling!r}")
         if self.keypoints < 1:
             raise ValueError(f"keypoints must be >= 1, got {self.keypoints}")
+        if not isinstance(self.n_obs_steps, numbers.Integral) or isinstance(self.n_obs_steps, bool) or self.n_obs_steps < 1:
+            raise ValueError(f"n_obs_steps must be a whole number >= 1 (1: the current observation only), got {self.n_obs_steps!r}")
+        self.n_obs_steps = int(self.n_obs_steps)
         self.ignore = tuple(str(entry) for entry in self.ignore)
         for entry in self.ignore:
             if IGNORE_ENTRY.fullmatch(entry) is None:
                 raise ValueError(f"ignore entry {entry!r} is not 'key', 'key[start:stop]' or '[start:stop]'")
+
+
+def layer_sizes(name: str, value: Any, allow_empty: bool) -> tuple[int, ...]:
+    """A config's layer widths as a tuple of ints; anything else (a string such as "256", whose digits would
+    otherwise read as three layers, a float, a width below 1) is a ValueError naming the field and the value."""
+    whole = [isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 1 for v in value] if isinstance(value, (tuple, list)) else [False]
+    if not all(whole) or (not value and not allow_empty):
+        kind = "a list" if allow_empty else "a non-empty list"
+        raise ValueError(f"{name} must be {kind} of positive whole numbers (layer widths), got {value!r}")
+    return tuple(int(v) for v in value)
 
 
 IGNORE_ENTRY = re.compile(r"(?P<key>[^\[\]]*)(\[(?P<start>-?\d*):(?P<stop>-?\d*)\])?")
@@ -129,6 +143,18 @@ def kept_columns(fields: list[tuple[str | None, int]], ignore: tuple[str, ...]) 
             raise ValueError(f"ignore entry {entry!r} selects nothing of {key!r}'s {width} values")
         dropped.update(offset + i for i in span)
     return [i for i in range(start) if i not in dropped]
+
+
+def check_statistics(what: str, mean: torch.Tensor, std: torch.Tensor, values: torch.Tensor) -> None:
+    """Refuse demonstrations whose standardisation would be meaningless: a mean or std that is NaN or infinite
+    (a NaN or infinite value, or values so large that their sum overflows) would turn every input into NaN."""
+    if not (torch.isfinite(mean).all() and torch.isfinite(std).all()):
+        column = int((~(torch.isfinite(mean) & torch.isfinite(std))).nonzero()[0])
+        largest = values[:, column].abs().max().item()
+        raise ValueError(
+            f"the demonstrations' {what} entry {column} cannot be standardised (largest magnitude {largest:g}); "
+            "check the dataset for NaN, infinite or extreme values"
+        )
 
 
 def mlp(sizes: list[int], activate_last: bool = False) -> nn.Sequential:
@@ -230,7 +256,12 @@ GOAL_KEYS = ("desired_goal", "achieved_goal")
 
 
 class ObservationEncoder(nn.Module):
-    """Any supported observation -> (B, feature_dim), with vector normalisation held as buffers."""
+    """Any supported observation -> (B, feature_dim), with vector normalisation held as buffers.
+
+    With `n_obs_steps` H > 1 every entry comes as a window (B, H, ...), oldest first; each of the H frames is
+    standardised and encoded alone (one CNN, shared across frames) and the trunk reads the H frames' inputs
+    concatenated, so a policy can tell what changed between them.
+    """
 
     def __init__(self, spec: ObservationSpec, config: EncoderConfig):
         super().__init__()
@@ -250,8 +281,9 @@ class ObservationEncoder(nn.Module):
             vector_width += shapes[GOAL_KEYS[0]][0]
         self.register_buffer("obs_mean", torch.zeros(vector_width))
         self.register_buffer("obs_std", torch.ones(vector_width))
-        fused = vector_width + config.image_features * len(self.image_keys)
-        self.trunk = mlp([fused, *config.trunk_sizes, config.feature_dim], activate_last=True)
+        fused = vector_width + config.image_features * len(self.image_keys)  # one frame's
+        self.n_obs_steps = config.n_obs_steps
+        self.trunk = mlp([fused * self.n_obs_steps, *config.trunk_sizes, config.feature_dim], activate_last=True)
         self.feature_dim = config.feature_dim
 
     def fit_normalization(self, vectors: torch.Tensor) -> None:
@@ -259,7 +291,9 @@ class ObservationEncoder(nn.Module):
         if vectors.shape[1] == 0:
             return
         std = vectors.std(dim=0, unbiased=False).clamp_min(self.config.min_obs_std)
-        self.obs_mean.copy_(vectors.mean(dim=0))
+        mean = vectors.mean(dim=0)
+        check_statistics("vector observation", mean, std, vectors)
+        self.obs_mean.copy_(mean)
         self.obs_std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 
     def vectors(self, observations: dict[str | None, torch.Tensor]) -> torch.Tensor:
@@ -276,6 +310,16 @@ class ObservationEncoder(nn.Module):
         return torch.cat(parts, dim=1)
 
     def forward(self, observations: dict[str | None, torch.Tensor], augment: bool = False) -> torch.Tensor:
+        if self.n_obs_steps == 1:
+            return self.trunk(self.frame_inputs(observations, augment))
+        batch, steps = next(iter(observations.values())).shape[:2]
+        if steps != self.n_obs_steps:
+            raise ValueError(f"the encoder reads windows of n_obs_steps={self.n_obs_steps} observations, got {steps}")
+        frames = {key: value.flatten(0, 1) for key, value in observations.items()}  # (B * H, ...)
+        return self.trunk(self.frame_inputs(frames, augment).reshape(batch, -1))  # (B, H * fused)
+
+    def frame_inputs(self, observations: dict[str | None, torch.Tensor], augment: bool = False) -> torch.Tensor:
+        """The trunk's inputs for one observation per row, (B, fused): standardised vectors and image embeddings."""
         parts = [(self.vectors(observations) - self.obs_mean) / self.obs_std]
         parts += [self.images[str(key)](observations[key], augment) for key in self.image_keys]
-        return self.trunk(torch.cat(parts, dim=1))
+        return torch.cat(parts, dim=1)

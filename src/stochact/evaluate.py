@@ -16,7 +16,7 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field, fields, replace
 from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import gymnasium
 import numpy as np
@@ -30,6 +30,7 @@ from stochact.analysis.fidelity import continuous_off_support_rate, energy_dista
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.collect import env_action, expert_seed, make_env
 from stochact.experts.base import Expert
+from stochact.outputs import write_bytes, write_text
 from stochact.rollout import EpisodeRecord, SamplingPolicy, make_actor, run_episodes
 from stochact.success import BUILTIN_CONVENTIONS, JudgeSuccess, SuccessConfig
 
@@ -125,6 +126,11 @@ class EvalResult:
     mode_entropy: float | None
     """H(mode) / log(len(MODES)) over successful episodes: 1 = modes used evenly, 0 = one mode; None if < 2 modes."""
     fidelity: FidelityResult | None
+    mode_shares: dict[str, float] | None = None
+    """Each mode's share of the successful episodes that report one (`modes` normalised); None without any."""
+    demonstration_mode_shares: dict[str, float] | None = None
+    """The same over the demonstrations' episodes (`evaluate`'s `demonstration_modes`), to compare with
+    `mode_shares`: a policy that keeps the demonstrators' styles matches them; None when not given."""
     diagnostics: DiagnosticsResult | None = None
     """Mixture collapse and off-support actions on visited states, when the demonstrations were given."""
     records: list[EpisodeRecord] = field(default_factory=list)
@@ -136,7 +142,7 @@ class EvalResult:
         """The result as JSON text; also written to `path` when given."""
         text = json.dumps(self.to_dict(), indent=2)
         if path is not None:
-            Path(path).write_text(text + "\n")
+            write_text(path, text + "\n")
         return text
 
     @classmethod
@@ -188,6 +194,10 @@ class EvalResult:
         if self.mode_entropy is not None:
             counts = ", ".join(f"{k} {v}" for k, v in self.modes.items())
             lines.append(f"mode entropy {self.mode_entropy:.2f} ({counts})")
+        if self.mode_shares is not None and self.demonstration_mode_shares is not None:
+            shares = ", ".join(f"{k} {v:.0%} (demonstrations {self.demonstration_mode_shares.get(k, 0.0):.0%})"
+                               for k, v in self.mode_shares.items())
+            lines.append(f"mode shares of successes: {shares}")
         if self.fidelity is not None:
             f = self.fidelity
             off = f", off-support {f.off_support_rate:.1%}" if f.off_support_rate is not None else ""
@@ -236,6 +246,18 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[f
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def demonstration_mode_counts(modes: Iterable[str | None]) -> dict[str, int]:
+    """Episodes per mode of a dataset's episodes (`[e.mode for e in DatasetInfo.episodes]`), those without one
+    left out."""
+    return dict(Counter(mode for mode in modes if mode is not None))
+
+
+def mode_shares(counts: Mapping[str, int]) -> dict[str, float] | None:
+    """Each mode's share of the counted episodes (every mode of `counts` listed); None when none is counted."""
+    total = sum(counts.values())
+    return {mode: count / total for mode, count in counts.items()} if total else None
+
+
 def mode_entropy(modes: list[str | None], known_modes: tuple[str, ...]) -> float | None:
     """Normalised entropy of the modes taken (None entries ignored); None for a task with < 2 modes."""
     if len(known_modes) < 2:
@@ -264,6 +286,7 @@ def evaluate(
     video_episodes: int = 2,
     expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
     progress: bool = False,
+    demonstration_modes: Mapping[str, int] | None = None,
 ) -> EvalResult:
     """Roll `policy` out for `episodes` episodes of `env_name` (a Gymnasium id, possibly `module:EnvId`).
 
@@ -273,7 +296,8 @@ def evaluate(
     skipped when `fidelity` is None or `expert_fn` has no demonstrator for the task. Given the policy's
     `demonstrations`, a `diagnostics` pass reports mixture collapse and the share of sampled actions off
     the demonstrated support on the states the policy visits. `video` (.gif or
-    .mp4) records the first `video_episodes` episodes of a separate single-env pass.
+    .mp4) records the first `video_episodes` episodes of a separate single-env pass. `demonstration_modes` (the
+    demonstrations' episodes per mode, `demonstration_mode_counts`) puts their shares beside the policy's.
 
     Under torchrun the episodes are split between the processes, each with `num_envs` envs (default: its
     share of the cores), and every process returns all of them; the fidelity, diagnostics and video passes
@@ -293,6 +317,8 @@ def evaluate(
         check_compatible(policy.action_space, probe.action_space, "action")
         if getattr(probe.spec, "max_episode_steps", None) is None:
             raise ValueError(f"{env_name} has no registered time limit, so an episode may never end; pass --max-steps N (max_steps=N)")
+        if fidelity is not None and not has_demonstrator(probe, expert_fn):
+            fidelity = None
         known_modes = tuple(getattr(probe.unwrapped, "MODES", ()))
         dt = getattr(probe.unwrapped, "dt", None)
         dt = None if dt is None else float(dt)
@@ -351,6 +377,8 @@ def evaluate(
         modes={mode: modes.get(mode, 0) for mode in known_modes} | dict(modes),
         mode_entropy=mode_entropy([r.mode for r in successes], known_modes),
         fidelity=fidelity_result,
+        mode_shares=mode_shares({mode: modes.get(mode, 0) for mode in known_modes} | dict(modes)),
+        demonstration_mode_shares=mode_shares(dict(demonstration_modes)) if demonstration_modes is not None else None,
         diagnostics=diagnostics_result,
         records=records,
     )
@@ -434,6 +462,21 @@ def _draws(policy: SamplingPolicy, obs: Any, n: int, generator: torch.Generator)
     else:
         actions = policy.sample(_repeat(obs, n), generator=generator)
     return np.asarray(actions).reshape(n, -1)
+
+
+def has_demonstrator(env: gymnasium.Env, expert_fn: Callable[[gymnasium.Env, int | None], Expert]) -> bool:
+    """Whether `expert_fn` has a demonstrator for `env`'s task (stochact's own answer where it has none); a
+    demonstrator that exists but refuses `expert_fn`'s settings (an unknown name) raises its ValueError, so that a
+    mistyped option stops evaluation before any rollout instead of dropping the fidelity figure."""
+    try:
+        expert_fn(env, None)
+    except ValueError:
+        try:
+            stochact.make_expert(env)
+        except ValueError:
+            return False
+        raise
+    return True
 
 
 def measure_fidelity(
@@ -539,12 +582,12 @@ def record_video(
     finally:
         env.close()
     path.parent.mkdir(parents=True, exist_ok=True)
+    extension = path.suffix.lower()
+    timing = {"duration": 1000 / fps, "loop": 0} if extension == ".gif" else {"fps": fps}
     try:
-        if path.suffix.lower() == ".gif":
-            iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
-        else:
-            iio.imwrite(path, np.stack(frames), fps=fps)
+        # Encoded in memory, then written by a rename: never through a link planted at `path`.
+        write_bytes(path, iio.imwrite("<bytes>", np.stack(frames), extension=extension, **timing))
     except (ImportError, ValueError, OSError) as err:
-        hint = " (MP4 needs `pip install imageio[ffmpeg]`; or write a .gif)" if path.suffix.lower() == ".mp4" else ""
+        hint = ' (MP4 needs the formats extra: pip install "stochact[formats]"; or write a .gif)' if extension == ".mp4" else ""
         raise ValueError(f"cannot write video {path}: {str(err).splitlines()[0]}{hint}") from None
     return path

@@ -6,11 +6,11 @@ configs, spaces, package version): enough to rebuild the model without unpicklin
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
 import os
-import tempfile
 import types
 import typing
 from pathlib import Path
@@ -24,8 +24,9 @@ from torch import nn
 
 from stochact.action_bins import ActionBins, ActionConfig
 from stochact.chunking import ChunkActor, ChunkConfig
-from stochact.encoders import EncoderConfig, ObservationEncoder
+from stochact.encoders import EncoderConfig, ObservationEncoder, check_statistics
 from stochact.heads import HEADS, HeadConfig, head_class
+from stochact.outputs import atomic_path, write_text
 from stochact.spaces import ActionSpec, Observation, ObservationSpec, preview, space_from_json, space_to_json
 
 CHECKPOINT_FORMAT = "stochact-policy/1"
@@ -46,7 +47,9 @@ class Policy(nn.Module):
 
     With `ChunkConfig.chunk_size` H > 1 the head models a chunk of H consecutive actions as one action of H x D'
     dimensions (`stochact.chunking`). `sample` and `sample_many` stay stateless and return each fresh chunk's first
-    action; `actor` executes whole chunks across steps.
+    action; `actor` executes whole chunks across steps. With `EncoderConfig.n_obs_steps` H > 1 the stateless calls
+    take windows of the last H observations (B, H, *obs) and read a batch of single observations as episodes' first
+    steps; `actor` keeps each env slot's window (`stochact.history`).
     """
 
     def __init__(
@@ -91,8 +94,34 @@ class Policy(nn.Module):
     def chunk_size(self) -> int:
         return self.chunk_config.chunk_size
 
+    @property
+    def n_obs_steps(self) -> int:
+        return self.encoder_config.n_obs_steps
+
     def observation_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]:
-        """Validate a numpy batch and move it to the policy's device (images stay uint8)."""
+        """Validate a numpy batch and move it to the policy's device (images stay uint8).
+
+        A policy that reads H > 1 observations (`n_obs_steps`) takes windows (B, H, *obs), oldest first, and
+        returns them as (B, H, ...) tensors; a batch of single observations (B, *obs) is read as each episode's
+        first step, its window that observation repeated (`stochact.history`).
+        """
+        if self.n_obs_steps == 1:
+            return {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
+        first, space = observations, self.observation_space
+        if isinstance(observations, dict) and self.obs_spec.is_dict:
+            key = next(iter(space.spaces))
+            first, space = observations.get(key), space[key]
+        if np.ndim(first) != len(space.shape) + 2:  # no history axis: each row is an episode's first step
+            single = self.frame_tensors(observations)  # (B, ...)
+            return {key: value.unsqueeze(1).expand(-1, self.n_obs_steps, *value.shape[1:]) for key, value in single.items()}
+        batch, steps = np.shape(first)[:2]
+        if steps != self.n_obs_steps:
+            raise ValueError(f"this policy reads windows of n_obs_steps={self.n_obs_steps} observations, got {steps}")
+        frames = _map_observations(observations, lambda value: np.reshape(value, (batch * steps, *np.shape(value)[2:])))
+        return {key: value.reshape(batch, steps, *value.shape[1:]) for key, value in self.frame_tensors(frames).items()}
+
+    def frame_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]:
+        """`observation_tensors` of one observation per row, whatever `n_obs_steps`: (B, ...) tensors."""
         return {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
 
     def action_tensor(self, actions: Any) -> torch.Tensor:
@@ -137,6 +166,7 @@ class Policy(nn.Module):
         head_actions = self.action_bins.encode(actions.reshape(-1, actions.shape[-1])).reshape(len(actions), -1)
         continuous = torch.as_tensor(~self.head.spec.categorical_mask, device=self.device)
         mean, std = head_actions.mean(dim=0), head_actions.std(dim=0, unbiased=False)
+        check_statistics("action", mean, std, head_actions)
         std = torch.where(std > 1e-6, std, torch.ones_like(std))
         self.action_mean.copy_(torch.where(continuous, mean, torch.zeros_like(mean)))
         self.action_std.copy_(torch.where(continuous, std, torch.ones_like(std)))
@@ -159,10 +189,27 @@ class Policy(nn.Module):
         return actions[0] if single else actions
 
     @torch.inference_mode()
-    def draw_chunks(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
-        """One chunk per observation of the batch, (B, H, D) floats in the model layout (see `to_model_chunks`)."""
+    def draw_chunks(
+        self, observations: Observation, generator: torch.Generator | None = None, latent: torch.Tensor | None = None
+    ) -> np.ndarray:
+        """One chunk per observation of the batch, (B, H, D) floats in the model layout (see `to_model_chunks`);
+        given `latent` (a head that keeps one per episode, `draw_latent`), drawn with it."""
         features = self.encoder(self.observation_tensors(observations))
-        return self.to_model_chunks(self.head.sample(features, generator))
+        if latent is None:
+            return self.to_model_chunks(self.head.sample(features, generator))
+        return self.to_model_chunks(self.head.sample(features, generator, latent=latent))
+
+    @property
+    def keeps_episode_latent(self) -> bool:
+        """Whether the head draws a latent once per episode at rollout (the variational head's `latent_resample`)."""
+        return bool(getattr(self.head, "keeps_episode_latent", False))
+
+    @torch.inference_mode()
+    def draw_latent(self, observations: Observation, generator: torch.Generator | None = None) -> torch.Tensor:
+        """One episode latent per observation (each episode's first), for a head that `keeps_episode_latent`."""
+        if not self.keeps_episode_latent:
+            raise ValueError(f"the {self.method} head draws no per-episode latent")
+        return self.head.draw_latent(self.encoder(self.observation_tensors(observations)), generator)
 
     def sample_chunk(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
         """One chunk of H actions per observation of the batch: (B, H, *action shape) in the action space's dtype
@@ -236,19 +283,17 @@ class Policy(nn.Module):
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         tensors = {name: t.detach().cpu().contiguous() for name, t in self.state_dict().items()}
-        for name, write in (
-            (WEIGHTS_FILE, lambda path: safetensors.torch.save_file(tensors, path)),
-            (CONFIG_FILE, lambda path: Path(path).write_text(json.dumps(self.config_dict(), indent=2))),
-        ):
-            fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{name}.")
-            os.close(fd)
-            try:
-                write(tmp)
-                os.replace(tmp, directory / name)
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
+        with atomic_path(directory / WEIGHTS_FILE) as temporary:
+            safetensors.torch.save_file(tensors, temporary)
+        write_text(directory / CONFIG_FILE, json.dumps(self.config_dict(), indent=2))
         return directory
+
+
+def _map_observations(observations: Observation, function: Any) -> Observation:
+    """`function` applied to an observation batch's array, or to each entry of a dict of them."""
+    if isinstance(observations, dict):
+        return {key: function(np.asarray(value)) for key, value in observations.items()}
+    return function(np.asarray(observations))
 
 
 def _add_batch_axis(observations: Observation) -> Observation:
@@ -257,19 +302,43 @@ def _add_batch_axis(observations: Observation) -> Observation:
     return np.asarray(observations)[None]
 
 
+def _stack(observations: list[Observation]) -> Observation:
+    """A batch of single observations (arrays, or dicts of arrays)."""
+    if isinstance(observations[0], dict):
+        return {key: np.stack([o[key] for o in observations]) for key in observations[0]}
+    return np.stack(observations)
+
+
 def _build_config(config_type: type, values: Any, what: str):
     """A config dataclass from a checkpoint's JSON object, each value checked against its field's type first."""
     if not isinstance(values, dict):
         raise ValueError(f"{what} config must be a JSON object, got {preview(values)}")
-    hints = typing.get_type_hints(config_type)
     known = {f.name for f in dataclasses.fields(config_type)}
     unknown = set(values) - known
     if unknown:
         raise ValueError(f"unknown {what} option(s) {sorted(unknown)}; valid options: {sorted(known)}")
-    for name, value in values.items():
-        if not _json_fits(value, hints[name]):
-            raise ValueError(f"{what} option {name} must be {hints[name]} (sizes at most {MAX_WIDTH}), got {preview(value)}")
+    _check_types(config_type, values, f"{what} option")
     return config_type(**{name: tuple(v) if isinstance(v, list) else v for name, v in values.items()})
+
+
+def _check_types(config_type: type, values: dict[str, Any], what: str) -> None:
+    """Raise a ValueError naming the first of `values` (fields of `config_type`) whose value does not fit its type."""
+    hints = typing.get_type_hints(config_type)
+    for name, value in values.items():
+        if not _json_fits(_as_json(value), hints[name]):
+            raise ValueError(f"{what} {name} must be {_type_name(hints[name])} (sizes at most {MAX_WIDTH}), got {preview(value)}")
+
+
+def _as_json(value: Any) -> Any:
+    """What Python callers pass as JSON would have it: tuples as lists, numpy scalars as Python numbers."""
+    if isinstance(value, (tuple, list)):
+        return [_as_json(v) for v in value]
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _type_name(hint: Any) -> str:
+    """A field's type as a reader writes it: `tuple[int, ...]`, not `typing.Tuple[int, ...]`."""
+    return str(hint).replace("typing.", "") if typing.get_origin(hint) else getattr(hint, "__name__", str(hint))
 
 
 def _json_fits(value: Any, hint: Any) -> bool:
@@ -314,17 +383,16 @@ def make_policy(
     Weights are initialised from `seed` without touching the caller's global torch RNG.
     """
     head_type = head_class(method)
-    encoder_fields = {f.name for f in dataclasses.fields(EncoderConfig)}
-    head_fields = {f.name for f in dataclasses.fields(head_type.config_class)}
-    action_fields = {f.name for f in dataclasses.fields(ActionConfig)}
-    chunk_fields = {f.name for f in dataclasses.fields(ChunkConfig)}
     valid = policy_options(method)
     if unknown := set(overrides) - valid:
         raise ValueError(f"unknown option(s) {sorted(unknown)} for method {method!r}; valid options: {sorted(valid)}")
-    encoder_config = EncoderConfig(**{k: v for k, v in overrides.items() if k in encoder_fields})
-    head_config = head_type.config_class(**{k: v for k, v in overrides.items() if k in head_fields})
-    action_config = ActionConfig(**{k: v for k, v in overrides.items() if k in action_fields})
-    chunk_config = ChunkConfig(**{k: v for k, v in overrides.items() if k in chunk_fields})
+    configs = []
+    for config_type in (EncoderConfig, head_type.config_class, ActionConfig, ChunkConfig):
+        names = {f.name for f in dataclasses.fields(config_type)}
+        values = {k: v for k, v in overrides.items() if k in names}
+        _check_types(config_type, values, "policy option")
+        configs.append(config_type(**values))
+    encoder_config, head_config, action_config, chunk_config = configs
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return Policy(method, observation_space, action_space, encoder_config, head_config, action_config, chunk_config)
@@ -363,7 +431,34 @@ def load_policy(directory: str | os.PathLike, device: str | torch.device | None 
             raise ValueError(f"weights in {weights_path}: {name} holds NaN or infinite values")
     policy = _policy_from_config(config, config_path)
     policy.load_state_dict(tensors)
+    _check_numbers(policy, directory)
     return policy.to(device or "cpu").eval()
+
+
+PROBE_SEED = 0
+"""Seed of the observations `load_policy` runs through a loaded policy to check that its numbers mean something."""
+PROBE_BATCH = 8
+"""How many: one could fall where a ReLU hides what the weights do to the others."""
+
+
+def _check_numbers(policy: Policy, directory: Path) -> None:
+    """Refuse weights that are finite but useless: a normalisation std that is not positive, or weights so large
+    that one forward pass on an observation of the space turns features or actions into NaN or infinity (the
+    policy would then emit one constant action whatever it sees)."""
+    for name in ("encoder.obs_std", "action_std"):
+        std = policy.get_buffer(name)
+        if len(std) and not (std > 0).all():
+            raise ValueError(f"checkpoint {directory}: normalisation {name} holds {std.min().item():g}; a std must be positive")
+    space = copy.deepcopy(policy.observation_space)  # seeding the copy leaves the policy's own space as it was
+    space.seed(PROBE_SEED)
+    observation = _stack([space.sample() for _ in range(PROBE_BATCH)])
+    with torch.inference_mode(), torch.random.fork_rng(devices=[]):  # a head may draw from the global RNG too
+        features = policy.encoder(policy.observation_tensors(observation))
+        if not torch.isfinite(features).all():
+            raise ValueError(f"checkpoint {directory}: its encoder turns an observation into NaN or infinite features; the weights are unusable")
+        actions = policy.head.sample(features, torch.Generator().manual_seed(PROBE_SEED))
+        if not torch.isfinite(actions * policy.action_std + policy.action_mean).all():
+            raise ValueError(f"checkpoint {directory}: its head turns an observation into NaN or infinite actions; the weights are unusable")
 
 
 def _read_config(path: Path) -> dict[str, Any]:

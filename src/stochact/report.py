@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from stochact.evaluate import mode_entropy, wilson_interval  # noqa: E402
+from stochact.outputs import save_figure, write_text  # noqa: E402
 
 MODE_COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
 
@@ -216,7 +217,7 @@ def plot_success(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, A
     ax.set_ylabel("success rate")
     ax.legend(fontsize=8, ncol=min(4, len(methods)), loc="upper center", bbox_to_anchor=(0.5, -0.12))
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -242,7 +243,7 @@ def plot_paths(cells: list[dict[str, Any]], task: str, path: Path) -> bool:
     fig.legend(handles=handles, fontsize=8, loc="lower center", ncol=len(handles))
     fig.suptitle(f"{task}: evaluation paths (x, y), coloured by mode", fontsize=10)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return True
 
@@ -254,7 +255,7 @@ def write_report(out: Path, results: dict[str, Any], tasks: dict[str, Any]) -> s
     table = aggregate(results["cells"])
     results["table"] = table
     text = markdown(table, tasks, results)
-    (out / "report.md").write_text(text)
+    write_text(out / "report.md", text)
     plot_success(table, tasks, out / "success.png")
     for task in table:
         plot_paths(results["cells"], task, out / f"paths_{task}.png")
@@ -262,5 +263,5 @@ def write_report(out: Path, results: dict[str, Any], tasks: dict[str, Any]) -> s
     for entry in results["cells"]:
         for record in entry["result"]["records"]:
             record.pop("path", None)
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    write_text(out / "results.json", json.dumps(results, indent=2))
     return text[text.index("## Table") if "## Table" in text else 0 : text.index("## Diagnostics")]

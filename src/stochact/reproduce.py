@@ -31,6 +31,7 @@ import numpy as np
 
 from stochact.averaging import check_decay
 from stochact.checkpoint import DEFAULT_CHECKPOINT_EVERY, LAST, saved_step
+from stochact.outputs import write_text
 
 PaperMetric = Literal["success", "time"]
 
@@ -59,9 +60,9 @@ class TaskSetup:
     """Random-shift augmentation of the runs from pixels, as a share of the image side (0: none)."""
     steps: int = 3000
     """Adam steps (batch 64). The car gets 5000: with an all-zero observation on DriveStraight the head must hit the
-    matched-motor curve to ~0.003 PWM, and 3000 steps left seeds at 58%. The arm keeps 3000: with 15 demonstrations
-    longer training overfits (PickPlace, autoregressive seed 0: 96% at 3000 steps, 6% at 5000). Both uniform runs are
-    in docs/results/README.md."""
+    matched-motor curve to ~0.003 PWM, and 3000 steps left some seeds off it. The arm keeps 3000: with 15
+    demonstrations longer training overfits and some PickPlace seeds collapse. Both uniform runs are in
+    docs/results/README.md ("How the training budget was chosen")."""
 
 
 CAR_NETWORK = {"trunk_sizes": (128,), "feature_dim": 16, "continuous": "values"}
@@ -106,7 +107,7 @@ TASKS: dict[str, TaskSetup] = {
 
 @dataclass
 class ReproduceConfig:
-    """One reproduction run. `quick` replaces the budgets by small ones (about 5 minutes on 2 cores)."""
+    """One reproduction run. `quick` replaces the budgets by small ones: a check of the whole pipeline in minutes."""
 
     tasks: tuple[str, ...] = tuple(TASKS)
     methods: tuple[str, ...] = ("independent", "autoregressive", "gan", "variational")
@@ -123,13 +124,13 @@ class ReproduceConfig:
     arm_obs: Literal["state", "image"] = "state"
     arm_image_size: int | None = None
     """Camera image side (px) of every arm task with `arm_obs="image"`; None = each task's own
-    (`TaskSetup.image_size`): 64 for Reach and PushPen, which keeps the ordering of the methods at a third of the
+    (`TaskSetup.image_size`): 64 for Reach and PushPen, which keeps the ordering of the methods at a fraction of the
     paper's 150 px training cost, and 150 for PickPlace, whose cuboid and hollow move by 1 cm (1.9 px at 64)
-    between episodes: at 64 px its autoregressive cells reached 22-48% (docs/results/image/README.md)."""
+    between episodes, too little for a 64 px policy to place it (docs/results/README.md, "From pixels")."""
     image_ema_decay: float | None = 0.995
     """The runs from pixels hand back the moving average of their weights with this decay (`stochact.averaging`);
-    None: the last step's weights. The image policies' success swung by up to 26 points between training seeds with
-    the last step's weights (docs/results/image/README.md measures both)."""
+    None: the last step's weights. With the last step's weights the image policies' success swung widely between
+    training seeds (docs/results/image/README.md measures both)."""
     fidelity: bool = True
     """Measure the joint distance to the demonstrator on visited states (skipped in quick mode)."""
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
@@ -275,7 +276,7 @@ def ensure_dataset(out: Path, cell: Cell) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
     collect(cell.env_id, cell.demos, seed=cell.demo_seed, out=path, env_kwargs=cell.env_kwargs, progress=False, require_success=True)
-    key_path.write_text(json.dumps(key, indent=2))
+    write_text(key_path, json.dumps(key, indent=2))
     return path
 
 
@@ -318,7 +319,7 @@ def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAU
     done = trained_steps(out, cell)
     if done is None:
         training.mkdir(exist_ok=True)
-        (training / "cell.json").write_text(json.dumps(cell.key(), indent=2))
+        write_text(training / "cell.json", json.dumps(cell.key(), indent=2))
     start = time.perf_counter()
     demos, info = load_demonstrations(dataset)
     if done == cell.steps:
@@ -337,8 +338,8 @@ def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAU
         fidelity=FidelityConfig() if cell.fidelity else None,
     )
     record = {**result.to_dict(), "train_seconds": train_s, "seconds": time.perf_counter() - start, "samples": len(demos)}
-    (directory / "eval.json").write_text(json.dumps(record, indent=2))
-    (directory / "cell.json").write_text(json.dumps(cell.key(), indent=2))
+    write_text(directory / "eval.json", json.dumps(record, indent=2))
+    write_text(directory / "cell.json", json.dumps(cell.key(), indent=2))
     return record
 
 
@@ -427,7 +428,7 @@ def register(app) -> None:
         steps: int | None = typer.Option(
             None, min=1, help="Training steps per run (default: 5000 for the car tasks, 3000 for the arm tasks)."
         ),
-        quick: bool = typer.Option(False, "--quick", help="1 seed, 20 episodes, 1000 steps, no fidelity pass (~5 min)."),
+        quick: bool = typer.Option(False, "--quick", help="1 seed, 20 episodes, 1000 steps, no fidelity pass."),
         out: Path = typer.Option(Path("runs/reproduce"), help="Report folder (resumes finished cells)."),
         workers: int = typer.Option(0, min=0, help="Parallel processes; 0 = one per CPU core."),
         arm_obs: str = typer.Option("state", help="Arm observations: state (object poses) or image (camera)."),

@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from stochact import distributed
+from stochact.encoders import layer_sizes
 from stochact.spaces import ActionSpec
 
 if TYPE_CHECKING:
@@ -23,12 +24,10 @@ class HeadConfig:
     """Fields every head has; each head's config subclasses this and documents its own."""
 
     hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layers of the head's MLP(s)."""
+    """Hidden layers of the head's MLP(s), at least one."""
 
     def __post_init__(self) -> None:
-        self.hidden_sizes = tuple(int(s) for s in self.hidden_sizes)
-        if any(s < 1 for s in self.hidden_sizes):
-            raise ValueError(f"hidden_sizes must be positive ints, got {self.hidden_sizes}")
+        self.hidden_sizes = layer_sizes("hidden_sizes", self.hidden_sizes, allow_empty=False)
 
 
 class Head(nn.Module, abc.ABC):

@@ -17,8 +17,8 @@ annealed, is one option away (`estimator="gumbel"`). The Gaussian latent trains 
 reparameterisation trick. At test time z is drawn from the prior, never fixed at its mean, so every mode keeps
 its share.
 
-Defaults differ from the paper's set-up where our measurements on the synthetic problems (README, "Variational
-defaults") showed it failing: with a fixed uniform prior and beta = 1, training within a few thousand steps fell into
+Defaults differ from the paper's set-up where our measurements on the synthetic problems (docs/results/README.md,
+"The variational head's defaults") showed it failing: with a fixed uniform prior and beta = 1, training within a few thousand steps fell into
 posterior collapse (z ignored, the head becomes the independent one), and when it did not, mode shares were skewed
 because each mode gets a whole number of the latent_size categories.
 """
@@ -56,15 +56,15 @@ class VariationalConfig(IndependentConfig):
     estimator: Literal["exact", "gumbel"] = "exact"
     """Training objective for a categorical latent. "exact": the marginal likelihood log sum_z p(z|o) p(a|o,z), which
     is the ELBO at its optimum q = p(z|o,a); q is fitted to that exact posterior, and beta and the warm-up do not
-    apply. "gumbel": the paper's beta-ELBO with a one-sample straight-through Gumbel-softmax. On 20 random joints the
+    apply. "gumbel": the paper's beta-ELBO with a one-sample straight-through Gumbel-softmax. On random joints the
     Gumbel estimate (and the exactly summed ELBO with a learned q) left z encoding too little, emitting combinations
-    off the support (README, "Random joints")."""
+    off the support (docs/results/README.md, "The variational head's defaults")."""
     annealing: float = 0.3
     """Fraction of training over which the exact estimator's likelihood is tempered (deterministic annealing): the
     loss is -(1/t) log sum_z (p(z|o) p(a|o,z))^t with t rising geometrically from `annealing_start` to 1, so that
     early on every latent value learns from every sample and values split between modes before any is starved.
-    Without it, latent values left unused made the head miss 5 of 20 random joints (README, "Random joints"); 0 turns
-    it off."""
+    Without it, latent values left unused made the head miss random joints it otherwise fits (docs/results/README.md,
+    "The variational head's defaults"); 0 turns it off."""
     annealing_start: float = 0.3
     """Temperature exponent t at the start of annealing."""
     decoder: Literal["auto", "factorized", "autoregressive"] = "auto"
@@ -74,9 +74,9 @@ class VariationalConfig(IndependentConfig):
     such a mode within one value. "auto": factorized for categorical actions, and for continuous ones whose binned
     demonstrations took one value per bin (keyboard-like: the bins are categories in all but name; settled at the
     first fit and saved as the choice made); autoregressive for smooth continuous actions, binned or not. On random
-    continuous joints the factorized decoder left 3.7-7.7% of the draws off the support; on keyboard-valued
-    FetchPickAndPlace it trains in half the autoregressive one's time at the same success (README, "Random joints",
-    "Variational defaults")."""
+    continuous joints the factorized decoder spills off thin supports; on keyboard-valued actions it trains faster
+    than the autoregressive one at the same success (docs/results/README.md, "The variational head's defaults" and
+    "Continuous actions and bins")."""
     prior: Literal["learned", "uniform"] = "learned"
     """p(z | o) from a network (a conditional VAE, Sohn et al. 2015), or the paper's fixed uniform / N(0, I) p(z)."""
     beta: float = 0.1
@@ -89,6 +89,11 @@ class VariationalConfig(IndependentConfig):
     """Gumbel-softmax temperature at the start of training."""
     temperature_end: float = 0.5
     """Temperature at the end; annealed geometrically with training progress."""
+    latent_resample: Literal["step", "episode"] = "step"
+    """When a rollout (`Policy.actor`) draws z. "step": afresh with every action, so the action's choice is remade
+    each step. "episode": once per episode, from p(z | o) at its first observation, and kept until the episode
+    ends, so that a choice the observation never shows again (a demonstrator's speed for the whole run) is kept.
+    Training and the stateless `sample` are the same either way."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -110,6 +115,8 @@ class VariationalConfig(IndependentConfig):
             raise ValueError(f"kl_warmup must be a fraction of training in [0, 1], got {self.kl_warmup}")
         if self.beta < 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if self.latent_resample not in ("step", "episode"):
+            raise ValueError(f"latent_resample must be 'step' or 'episode', got {self.latent_resample!r}")
         if not 0 < self.temperature_end <= self.temperature_start:
             raise ValueError(
                 f"need 0 < temperature_end <= temperature_start, got {self.temperature_end} and {self.temperature_start}"
@@ -234,8 +241,20 @@ class VariationalHead(Head):
     def mixture_parameters(self, features, actions, generator=None):
         return self.decoder.mixture_parameters(self._decoder_input(features, self._prior_latent(features, generator)), actions)
 
-    def sample(self, features, generator=None):
-        return self.decoder.sample(self._decoder_input(features, self._prior_latent(features, generator)), generator)
+    def sample(self, features, generator=None, latent: torch.Tensor | None = None):
+        """Actions given z ~ p(z | o), or given `latent` (one z per row, from `draw_latent`) where one is kept."""
+        z = self._prior_latent(features, generator) if latent is None else latent
+        return self.decoder.sample(self._decoder_input(features, z), generator)
+
+    @property
+    def keeps_episode_latent(self) -> bool:
+        """Whether a rollout draws z once per episode (`VariationalConfig.latent_resample`) and passes it back to
+        `sample`."""
+        return self.config.latent_resample == "episode"
+
+    def draw_latent(self, features: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """z ~ p(z | o), one per row: a one-hot or a Gaussian vector."""
+        return self._prior_latent(features, generator)
 
     def _prior_latent(self, features: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         """z ~ p(z | o), one per row: a one-hot or a Gaussian vector."""

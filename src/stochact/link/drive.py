@@ -10,6 +10,7 @@ from gymnasium import spaces
 
 from stochact.link import LinkError
 from stochact.link.remote_env import RemoteCarEnv
+from stochact.rollout import make_actor
 
 
 @dataclasses.dataclass
@@ -45,11 +46,12 @@ def drive(policy, env: RemoteCarEnv, steps: int | None = None,
     if steps is not None and steps < 1:
         raise ValueError(f"steps must be >= 1 or None, got {steps}")
     check_policy_fits(policy, env)
+    actor = make_actor(policy, 1)  # keeps a chunked policy's pending actions and a history policy's observations
     obs, _ = env.reset()
     taken = 0
     try:
         while steps is None or taken < steps:
-            action = np.asarray(policy.sample(obs[None]), dtype=np.float64)[0]
+            action = np.asarray(actor.act(obs[None]), dtype=np.float64)[0]
             action = np.clip(action, env.action_space.low, env.action_space.high)
             obs, _, _, _, _ = env.step(action)
             taken += 1

@@ -1,0 +1,202 @@
+"""Memory options on our tasks: observation history (`n_obs_steps`) and the variational head's per-episode latent
+(`latent_resample="episode"`), against the same heads without them. JSON lines, one per measurement.
+
+    python benchmarks/bench_memory.py --part cue      # the delayed-cue task: every head with H = 1 and H = delay + 1
+    python benchmarks/bench_memory.py --part drive    # DriveStraight's styles, 3 seeds x 50 episodes per variant
+    python benchmarks/bench_memory.py --part cost     # batch-1 latency and training samples/s for H = 1, 2, 4
+
+`cue` trains each head on `stochact.data.delayed_cue` (the answer depends on a cue shown `delay` steps before)
+and scores fresh episodes through `policy.actor`. `drive` runs reproduction cells (`stochact.reproduce`: the same
+10 demonstrations per seed, 5000 steps, 50 evaluation episodes) with each variant's options added, and puts each
+style's share of the successes beside its share of the demonstrations (the dataset's episode modes); a variant
+reproduces the styles when every share is within 0.10 of the demonstrations'. `cost` times the Reach-from-state
+policy (the reproduction's network) for each H on one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+COMMITTED = (ROOT / "docs" / "results" / "results.json", ROOT / "docs" / "results" / "beyond" / "joint" / "results.json")
+"""The committed reproduction, whose one-step DriveStraight cells a run without the "one-step" variant compares with."""
+CUE_METHODS = "independent,autoregressive,gan,variational,joint,diffusion,flow"
+DRIVE_VARIANTS = {
+    "one-step": {},
+    "history4": {"n_obs_steps": 4},
+    "episode-latent": {"latent_resample": "episode"},
+}
+"""Options each DriveStraight variant adds to the reproduction cell's (the latent only for the variational head)."""
+TOLERANCE = 0.10
+"""Largest gap between a style's share of the successes and of the demonstrations for the style to count as kept."""
+
+
+def cue(methods: list[str], seeds: int, delay: int, steps: int) -> list[dict]:
+    import stochact
+    from stochact.data.delayed_cue import delayed_cue
+
+    records = []
+    for method in methods:
+        for n_obs_steps in (1, delay + 1):
+            for seed in range(seeds):
+                task = delayed_cue(seed=seed, delay=delay, episodes=200)
+                policy = stochact.make_policy(method, task.observation_space, task.action_space, seed=seed,
+                                              n_obs_steps=n_obs_steps, trunk_sizes=(64,), feature_dim=32)
+                stochact.train(policy, task.demonstrations, steps=steps, batch_size=64, seed=seed, progress=False,
+                               episode_index=task.episode_index)
+                rate = task.success_rate(policy, episodes=200, seed=1000 + seed)
+                records.append({"part": "cue", "method": method, "n_obs_steps": n_obs_steps, "delay": delay, "seed": seed,
+                                "steps": steps, "success_rate": rate})
+                print(json.dumps(records[-1]), flush=True)
+    return records
+
+
+def run_drive_cell(out: str, cell) -> dict:
+    from stochact.data.hdf5 import load_demonstrations
+    from stochact.evaluate import demonstration_mode_counts
+    from stochact.reproduce import ensure_dataset, run_cell
+
+    dataset = ensure_dataset(Path(out), cell)
+    record = run_cell(Path(out), cell, dataset)
+    info = load_demonstrations(dataset)[1]
+    return {"task": cell.task, "method": cell.method, "seed": cell.seed, "successes": record["successes"],
+            "episodes": record["episodes"], "success_rate": record["success_rate"], "modes": record["modes"],
+            "demonstration_modes": demonstration_mode_counts(e.mode for e in info.episodes),
+            "train_s": round(record["train_seconds"], 1)}
+
+
+def shares(counts: dict[str, int]) -> dict[str, float]:
+    total = sum(counts.values())
+    return {mode: round(count / total, 3) if total else 0.0 for mode, count in counts.items()}
+
+
+def committed_one_step(methods: list[str], seeds: int) -> list[dict]:
+    """The committed reproduction's DriveStraight cells (the one-step variant, which CPU training reproduces
+    exactly), as this script's records; their demonstrations' modes are filled in from the runs of the same seeds."""
+    records = []
+    for path in COMMITTED:
+        for entry in json.loads(path.read_text())["cells"]:
+            cell, result = entry["cell"], entry["result"]
+            if cell["task"] == "DriveStraight" and cell["method"] in methods and cell["seed"] < seeds:
+                records.append({"part": "drive", "variant": "one-step", "options": {}, "task": "DriveStraight",
+                                "method": cell["method"], "seed": cell["seed"], "successes": result["successes"],
+                                "episodes": result["episodes"], "modes": result["modes"], "committed": str(path.relative_to(ROOT))})
+    return records
+
+
+def drive(methods: list[str], seeds: int, workers: int, variants: list[str]) -> list[dict]:
+    from stochact.evaluate import wilson_interval
+    from stochact.reproduce import ReproduceConfig, plan
+
+    config = ReproduceConfig(tasks=("DriveStraight",), methods=tuple(methods), seeds=seeds, fidelity=False)
+    jobs = []
+    for variant in variants:
+        options = DRIVE_VARIANTS[variant]
+        for cell in plan(config):
+            if "latent_resample" in options and cell.method != "variational":
+                continue
+            jobs.append((variant, dataclasses.replace(cell, policy_kwargs={**cell.policy_kwargs, **options})))
+    records = []
+    with tempfile.TemporaryDirectory() as root, ProcessPoolExecutor(workers) as pool:
+        futures = [(variant, pool.submit(run_drive_cell, os.path.join(root, variant), cell)) for variant, cell in jobs]
+        for variant, future in futures:
+            records.append({"part": "drive", "variant": variant, "options": DRIVE_VARIANTS[variant], **future.result()})
+            print(json.dumps(records[-1]), flush=True)
+    demonstrated = {r["seed"]: r["demonstration_modes"] for r in records}
+    if "one-step" not in variants:
+        records += [{**r, "demonstration_modes": demonstrated[r["seed"]]}
+                    for r in committed_one_step(methods, seeds) if r["seed"] in demonstrated]
+    summaries = []
+    for variant in DRIVE_VARIANTS:
+        for method in methods:
+            cells = [r for r in records if r["variant"] == variant and r["method"] == method]
+            if not cells:
+                continue
+            wins, total = sum(r["successes"] for r in cells), sum(r["episodes"] for r in cells)
+            modes = {m: sum(r["modes"].get(m, 0) for r in cells) for m in cells[0]["modes"]}
+            demo_modes = {m: sum(r["demonstration_modes"].get(m, 0) for r in cells) for m in modes}
+            policy_shares, demo_shares = shares(modes), shares(demo_modes)
+            gap = max(abs(policy_shares[m] - demo_shares[m]) for m in modes)
+            low, high = wilson_interval(wins, total)
+            summaries.append({"part": "drive", "variant": variant, "method": method, "seeds": len(cells),
+                              "episodes": total, "success": round(wins / total, 3), "ci95": [round(low, 3), round(high, 3)],
+                              "modes": modes, "mode_shares": policy_shares, "demonstration_mode_shares": demo_shares,
+                              "largest_share_gap": round(gap, 3), "styles_kept": gap <= TOLERANCE})
+            print(json.dumps(summaries[-1]), flush=True)
+    return records + summaries
+
+
+def cost(methods: list[str], repeats: int) -> list[dict]:
+    import torch
+
+    import stochact
+    from stochact.data.collect import collect
+    from stochact.data.hdf5 import load_demonstrations
+
+    torch.set_num_threads(1)
+    records = []
+    with tempfile.TemporaryDirectory() as root:
+        path = Path(root) / "reach.hdf5"
+        collect("stochact/Reach-v0", 15, seed=0, out=path, env_kwargs={"obs_mode": "state"}, progress=False)
+        demos, info = load_demonstrations(path)
+        for method in methods:
+            for n_obs_steps in (1, 2, 4):
+                policy = stochact.make_policy(method, info.observation_space, info.action_space, n_obs_steps=n_obs_steps)
+                rates = []
+                for _ in range(3):  # the best of three: a shared machine only ever slows a run down
+                    start = time.perf_counter()
+                    stochact.train(policy, demos, steps=200, batch_size=64, progress=False, episode_index=info.episode_index())
+                    rates.append(200 * 64 / (time.perf_counter() - start))
+                actor = policy.actor(1)
+                generator = torch.Generator().manual_seed(0)
+                one = {key: value[:1] for key, value in demos.observations.items()}
+                for _ in range(20):  # warm-up
+                    actor.act(one, generator)
+                times = []
+                for _ in range(repeats):
+                    start = time.perf_counter()
+                    actor.act(one, generator)
+                    times.append(time.perf_counter() - start)
+                records.append({"part": "cost", "task": "Reach (state)", "method": method, "n_obs_steps": n_obs_steps,
+                                "train_samples_per_s": round(max(rates)), "actor_latency_batch1_ms": round(1e3 * float(np.median(times)), 3),
+                                "actor_latency_batch1_min_ms": round(1e3 * min(times), 3)})
+                print(json.dumps(records[-1]), flush=True)
+    return records
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--part", choices=("cue", "drive", "cost"), required=True)
+    parser.add_argument("--methods", default=None, help=f"Comma-separated heads (cue default: {CUE_METHODS}).")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--delay", type=int, default=3, help="cue: steps between the cue and the answer.")
+    parser.add_argument("--steps", type=int, default=1000, help="cue: training steps.")
+    parser.add_argument("--repeats", type=int, default=300, help="cost: timed actor steps per policy.")
+    parser.add_argument("--variants", default=",".join(DRIVE_VARIANTS), help=f"drive: some of {', '.join(DRIVE_VARIANTS)}.")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
+    args = parser.parse_args()
+    if args.part == "cue":
+        records = cue((args.methods or CUE_METHODS).split(","), args.seeds, args.delay, args.steps)
+    elif args.part == "drive":
+        records = drive((args.methods or "autoregressive,variational,joint").split(","), args.seeds, args.workers,
+                        args.variants.split(","))
+    else:
+        records = cost((args.methods or "independent,variational").split(","), args.repeats)
+    if args.out is not None:
+        from stochact.outputs import write_text
+
+        write_text(args.out, "".join(json.dumps(r) + "\n" for r in records))
+
+
+if __name__ == "__main__":
+    main()
