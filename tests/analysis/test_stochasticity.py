@@ -13,7 +13,7 @@ from stochact.analysis.stochasticity import AnalysisConfig, analyze, neighbourho
 from stochact.data import synthetic
 
 RNG_SEED = 0
-FAST = AnalysisConfig(shuffles=19)
+FAST = AnalysisConfig(shuffles=19, likelihood=None)  # the neighbour test alone; the model test: test_doctor.py
 
 
 def _grid_obs(n, rng):

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from stochact.analysis.stochasticity import StochasticityReport
+from stochact.outputs import save_figure, write_text
 
 REPORT_FILE = "report.html"
 HEATMAP_FILE = "dependence.png"
@@ -18,16 +19,23 @@ HEATMAP_FILE = "dependence.png"
 
 def headline(report: StochasticityReport) -> str:
     """What the numbers mean for choosing a model, in one sentence."""
-    if not report.stochastic:
+    if report.stochastic_answer == "cannot tell":
+        return (f"This data cannot tell whether the demonstrations are stochastic given the observation: "
+                f"{report.undecided}.")
+    if report.stochastic_answer == "no":
         return ("The demonstrations are deterministic given the observation: one action per state, so a "
                 "deterministic policy is enough.")
-    if report.independence_violated is None:
+    if report.independence_answer == "not applicable":
         return ("The demonstrations are stochastic given the observation (several actions per state); with one "
                 "action dimension any head that models a distribution over it will do.")
-    if report.independence_violated:
+    if report.independence_answer == "violated":
         return ("The demonstrations are stochastic given the observation and their action dimensions depend on "
                 "each other: sampling each dimension independently mixes modes, so use a joint model "
                 "(autoregressive, variational or GAN).")
+    if report.independence_answer == "cannot tell":
+        return (f"The demonstrations are stochastic given the observation; whether their action dimensions depend on "
+                f"each other this data cannot tell: {report.undecided}. A joint model (autoregressive) is the safe "
+                "choice.")
     return ("The demonstrations are stochastic given the observation, but their action dimensions are independent "
             "given it: independent per-dimension heads suffice.")
 
@@ -62,7 +70,7 @@ def plot_dependence(report: StochasticityReport, path: Path, names: list[str] | 
     ax.set_title("I(a_i; a_j | o) above shuffle null (nats)\n* dependent", fontsize=9)
     fig.colorbar(image, ax=ax, fraction=0.046)
     fig.tight_layout()
-    fig.savefig(path)
+    save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -92,6 +100,4 @@ figure{{display:inline-block;margin:.5em}} pre{{background:#f6f6f6;padding:.8em;
 {images}
 <p>Method and every number: stochasticity.json beside this page.</p></body></html>
 """
-    path = out_dir / REPORT_FILE
-    path.write_text(page)
-    return path
+    return write_text(out_dir / REPORT_FILE, page)

@@ -5,8 +5,11 @@ Method (every constant is a field of `AnalysisConfig`):
 
 1. Actions are discretised: categorical dimensions keep their categories; continuous dimensions are cut into
    `bins` equal-width bins over the data's range.
-2. Observations are flattened into features: images are block-averaged down to `image_size` x `image_size`
-   pixels per channel, every feature is standardised (constant features dropped).
+2. Observations become features in the space chosen by measurement among a few candidates (`stochact.analysis.
+   features`: every entry standardised, entries balanced so that an image counts as much as a position, the
+   non-image entries alone, the image's principal components; images are first block-averaged down to
+   `image_size` x `image_size` pixels per channel): the space whose neighbours from other demonstrations most
+   often took the centre's action. The choice and every candidate's score are reported.
 3. Neighbourhoods of similar observations: if every feature takes at most `exact_max_levels` values (binary
    sensor bits, grid positions) and at least `min_coverage` of the samples share their observation with
    another sample, a neighbourhood is a set of samples with *identical* observations (singletons are left
@@ -36,7 +39,16 @@ Method (every constant is a field of `AnalysisConfig`):
    stochastic one disagrees already at distance 0. The data is stochastic when the largest
    disagreement exceeds `disagreement_threshold`. Measured on 3-D Gaussian observations with two
    decision boundaries (N = 1500 and 5000, k = 10): deterministic 0.000; 5% label noise (true 0.095)
-   0.088 and 0.106.
+   0.088 and 0.106. Its interval (at `level`) is a bootstrap over the neighbourhoods.
+7. The model-based test (`stochact.analysis.likelihood_gap`): the held-out log-likelihood of an autoregressive
+   head minus an independent head's, both trained briefly on the same episodes of the chosen features, with an
+   episode-bootstrap interval. A gap whose interval lies above `gap_margin` says that the joint matters where the
+   neighbour test is undecided. Where the neighbours are confident the other way the answer is "cannot tell": a
+   model that cannot tell two situations apart mixes their action distributions, and a mixture of independent (or
+   deterministic) ones is dependent, so such a gain may be the model's confusion rather than the demonstrator's
+   joint. A gap at or below zero is no proof of independence (a brief fit may miss the dependence).
+8. Three answers: "yes", "no", and "cannot tell" where an interval straddles its threshold, with the number of
+   episodes that would likely settle it (an interval narrows as one over the square root of the episodes).
 """
 
 from __future__ import annotations
@@ -44,14 +56,20 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from gymnasium import spaces
 
+from stochact.analysis.advice import copycat_entries, recommendation
+from stochact.analysis.features import FeatureSpace, candidate_spaces, choose_space, entries, nearest_other_episode
+from stochact.analysis.likelihood_gap import LikelihoodGap, LikelihoodGapConfig, likelihood_gap
 from stochact.data.demonstrations import Demonstrations
+from stochact.data.hdf5 import infer_action_space
+from stochact.outputs import save_figure, write_text
 from stochact.spaces import ActionSpec
 
 
@@ -81,15 +99,29 @@ class AnalysisConfig:
     """Excess (over the shuffle null) conditional MI / total correlation in nats that counts as dependence."""
     alpha: float = 0.05
     """Significance level of the permutation test."""
+    image_components: int = 8
+    """Principal components kept per image in the "image components" feature space."""
+    resamples: int = 200
+    """Bootstrap resamples of the neighbourhoods for the disagreement's interval."""
+    level: float = 0.9
+    """Coverage of the disagreement's interval (the likelihood gap's is `likelihood.level`)."""
+    gap_margin: float = 0.0
+    """Held-out gain (nats per sample) of the joint head over the independent one that the gain's interval must clear
+    for "the joint matters". The gain is an average over every sample, so a choice made at one state in twenty
+    contributes a twentieth of its worth: zero keeps such rare choices visible, the interval guards the noise."""
+    likelihood: LikelihoodGapConfig | None = field(default_factory=LikelihoodGapConfig)
+    """The model-based test's settings; None skips it (the neighbour test alone decides)."""
     seed: int = 0
     """Seeds the centre choice and the permutations."""
 
     def __post_init__(self):
-        for name in ("k", "bins", "image_size", "exact_max_levels", "max_centres", "shuffles"):
+        for name in ("k", "bins", "image_size", "exact_max_levels", "max_centres", "shuffles", "image_components", "resamples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"AnalysisConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.alpha < 1 or not 0 <= self.min_coverage <= 1:
             raise ValueError(f"AnalysisConfig needs 0 < alpha < 1 and 0 <= min_coverage <= 1, got {self.alpha}, {self.min_coverage}")
+        if not 0 < self.level < 1 or self.gap_margin < 0:
+            raise ValueError(f"AnalysisConfig needs 0 < level < 1 and gap_margin >= 0, got {self.level}, {self.gap_margin}")
         if 1 / (self.shuffles + 1) > self.alpha:
             raise ValueError(
                 f"AnalysisConfig.shuffles={self.shuffles} can never give p <= alpha={self.alpha}; "
@@ -119,6 +151,13 @@ class PairDependence:
     """I(a_i; a_j | o) in nats."""
 
 
+Answer = Literal["yes", "no", "cannot tell"]
+IndependenceAnswer = Literal["violated", "holds", "cannot tell", "not applicable"]
+MAX_EPISODE_FACTOR = 100
+"""The most episodes (as a multiple of the dataset's) a "cannot tell" is told would help; a statistic right at its
+threshold would need unboundedly many."""
+
+
 @dataclass
 class StochasticityReport:
     """The numbers behind the verdict; `to_json` writes them."""
@@ -129,19 +168,38 @@ class StochasticityReport:
     neighbourhoods: int
     coverage: float
     """Fraction of samples inside some neighbourhood of >= 2 samples."""
+    feature_space: str
+    """The observation features neighbourhoods were formed in (module docstring, step 2)."""
+    feature_agreement: dict[str, float]
+    """Each candidate space's share of other-demonstration neighbours that took the centre's discretised action."""
     action_entropy: float
     """H(a), nats, of the discretised joint action over the whole dataset."""
     conditional_entropy: float
     """H(a|o), nats, averaged over neighbourhoods (plug-in; descriptive, see `disagreement` for the verdict)."""
     disagreement: float
     """The largest same-state disagreement (module docstring, step 6), 0 = deterministic."""
+    disagreement_interval: tuple[float, float]
+    """Bootstrap interval of `disagreement` at `AnalysisConfig.level`."""
     dim_disagreement: list[float]
     dim_conditional_entropy: list[float]
     pairs: list[PairDependence]
     total_correlation: DependenceTest | None
+    likelihood_gap: LikelihoodGap | None
+    """The model-based test (module docstring, step 7); None when skipped or with too few episodes."""
+    stochastic_answer: Answer
+    independence_answer: IndependenceAnswer
+    undecided: str
+    """Why an answer is "cannot tell" and how many episodes would likely settle it; empty when both are decided."""
     stochastic: bool
+    """stochastic_answer == "yes"."""
     independence_violated: bool | None
-    """None with a single action dimension."""
+    """True for "violated", False for "holds", None for "cannot tell" or a single action dimension."""
+    recommendation: str
+    """The head and action representation the answers point to, with the reason (`stochact.analysis.advice`)."""
+    copycat: list[str]
+    """Vector observation entries that nearly copy the previous action, spelt as `EncoderConfig.ignore` takes them."""
+    seconds: float
+    """Wall-clock time of the analysis."""
     verdict: str
     figures: list[str] = field(default_factory=list)
 
@@ -151,7 +209,7 @@ class StochasticityReport:
     def to_json(self, path: str | os.PathLike | None = None) -> str:
         text = json.dumps(self.to_dict(), indent=2)
         if path is not None:
-            Path(path).write_text(text + "\n")
+            write_text(path, text + "\n")
         return text
 
 
@@ -167,21 +225,23 @@ def analyze(
     """Measure stochasticity and conditional dependence in `demos` (module docstring: the method).
 
     `action_space` says which dimensions are categorical (default: integer dtype = categorical);
-    `episode_index` (N,) which demonstration each sample came from (`DatasetInfo.episode_index()`). With
-    `out_dir`, writes one marginal histogram PNG per action dimension and `stochasticity.json` there.
+    `episode_index` (N,) which demonstration each sample came from (`DatasetInfo.episode_index()`); without it the
+    model-based test is skipped. With `out_dir`, writes one marginal histogram PNG per action dimension and
+    `stochasticity.json` there.
     """
+    start = time.perf_counter()
     actions = np.asarray(demos.actions)
     if actions.ndim == 1:
         actions = actions[:, None]
     codes, sizes = discretise_actions(actions, action_space, config.bins)  # (N, D) ints, (D,) category counts
-    features = observation_features(demos.observations, config.image_size)  # (N, F)
     rng = np.random.default_rng(config.seed)
     if episode_index is not None and len(episode_index) != len(actions):
         raise ValueError(f"episode_index has {len(episode_index)} entries for {len(actions)} samples")
-    groups, members, weights, rule, coverage, distances = neighbourhoods(features, config, rng, episode_index)
+    joint = _joint_codes(codes, sizes)
+    space = _feature_space(demos.observations, joint, episode_index, config, rng)
+    groups, members, weights, rule, coverage, distances = neighbourhoods(space.features, config, rng, episode_index)
 
     dims = codes.shape[1]
-    joint = _joint_codes(codes, sizes)
     h_joint = _weighted(_entropies(groups, joint[members]), weights)
     h_dims = [_weighted(_entropies(groups, codes[members, d]), weights) for d in range(dims)]
     pairs: list[PairDependence] = []
@@ -192,43 +252,138 @@ def analyze(
             for j in range(i + 1, dims):
                 pairs.append(PairDependence(i, j, _pair_test(groups, codes[members][:, [i, j]], sizes[[i, j]], weights, config, rng)))
     categorical = _categorical_mask(actions, action_space)
-    dim_disagreement = [
-        _disagreement(groups, codes[members, d] if categorical[d] else actions[members, d], weights, distances,
-                      categorical[d])
-        for d in range(dims)
-    ]
-    disagreement = max(dim_disagreement)
+    columns = [codes[members, d] if categorical[d] else actions[members, d] for d in range(dims)]
+    kinds = list(categorical)
     if categorical.all():
-        disagreement = max(disagreement, _disagreement(groups, joint[members], weights, distances, True))
-    stochastic = disagreement > config.disagreement_threshold
-    # Deterministic given o means conditionally independent by definition; MI measured across neighbouring
-    # observations is then the neighbourhood's smoothing, not a property of the demonstrator.
+        columns.append(joint[members])
+        kinds.append(True)
+
+    def largest(unit_weights: np.ndarray) -> tuple[float, list[float]]:
+        each = [_disagreement(groups, v, unit_weights, distances, c) for v, c in zip(columns, kinds)]
+        return max(each), each[:dims]
+
+    disagreement, dim_disagreement = largest(weights)
+    units = len(weights)
+    draws = rng.multinomial(units, np.full(units, 1 / units), size=config.resamples)  # (R, units)
+    resampled = [largest(weights * draw)[0] for draw in draws if (weights * draw).sum() > 0]
+    tail = (1 - config.level) / 2
+    interval = (float(np.quantile(resampled, tail)), float(np.quantile(resampled, 1 - tail)))
+
+    gap = None
+    if config.likelihood is not None and episode_index is not None:
+        space_for_heads = action_space if action_space is not None else infer_action_space(actions)
+        gap = likelihood_gap(space.features, actions, space_for_heads, np.asarray(episode_index), config.likelihood)
     dependent = dims > 1 and bool(total_corr.dependent or any(p.mi.dependent for p in pairs))
-    violated = None if dims == 1 else bool(stochastic and dependent)
+    episodes = len(np.unique(episode_index)) if episode_index is not None else None
+    stochastic, independence, undecided = _answers(disagreement, interval, dependent, gap, dims, episodes, config)
     report = StochasticityReport(
         samples=len(actions),
         action_dims=dims,
         neighbourhood_rule=rule,
         neighbourhoods=int(groups.max()) + 1 if len(groups) else 0,
         coverage=coverage,
+        feature_space=space.name,
+        feature_agreement={s.name: s.agreement for s in space.candidates},
         action_entropy=float(_entropies(np.zeros(len(joint), np.int64), joint)[0]),
         conditional_entropy=h_joint,
         disagreement=disagreement,
+        disagreement_interval=interval,
         dim_disagreement=dim_disagreement,
         dim_conditional_entropy=h_dims,
         pairs=pairs,
         total_correlation=total_corr,
-        stochastic=bool(stochastic),
-        independence_violated=violated,
+        likelihood_gap=gap,
+        stochastic_answer=stochastic,
+        independence_answer=independence,
+        undecided=undecided,
+        stochastic=stochastic == "yes",
+        independence_violated={"violated": True, "holds": False}.get(independence),
+        recommendation=recommendation(stochastic, independence, bool((~categorical).any()), _few_valued(actions, categorical) != []),
+        copycat=copycat_entries(demos.observations, actions, episode_index),
+        seconds=0.0,
         verdict="",
     )
-    report.verdict = _verdict(report, action_names) + _few_valued_note(actions, categorical, action_names)
+    report.verdict = _verdict(report, action_names, config) + _few_valued_note(actions, categorical, action_names)
+    report.seconds = time.perf_counter() - start
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         report.figures = plot_marginals(actions, action_space, out_dir, action_names)
         report.to_json(out_dir / "stochasticity.json")
     return report
+
+
+@dataclass
+class _ChosenSpace:
+    name: str
+    features: np.ndarray
+    candidates: list[FeatureSpace]
+
+
+def _feature_space(observations, joint: np.ndarray, episode_index, config: AnalysisConfig, rng) -> _ChosenSpace:
+    """The candidate feature space whose neighbours best agree on the action (`stochact.analysis.features`)."""
+    candidates = candidate_spaces(observations, config.image_size, config.image_components)
+    if len(candidates) == 1:
+        return _ChosenSpace(candidates[0].name, candidates[0].features, candidates)
+    n = len(joint)
+    k = min(config.k, n - 1)
+    if k < 1:
+        raise ValueError(f"need at least 2 samples to form neighbourhoods, got {n}")
+    centres = np.sort(rng.choice(n, size=min(n, config.max_centres), replace=False))
+    best = choose_space(candidates, joint, k, episode_index, centres)
+    return _ChosenSpace(best.name, best.features, candidates)
+
+
+def _answers(
+    disagreement: float, interval: tuple[float, float], dependent: bool, gap: LikelihoodGap | None, dims: int,
+    episodes: int | None, config: AnalysisConfig,
+) -> tuple[Answer, IndependenceAnswer, str]:
+    """Both answers and, for a "cannot tell", why (module docstring, steps 6 to 8)."""
+    threshold, margin = config.disagreement_threshold, config.gap_margin
+    joint_matters = gap is not None and gap.low > margin
+    conflict = ("the joint head's held-out gain [{:.3f}, {:.3f}] nats is above {} where the neighbours, in the same "
+                "situation, find {}: the gain may come from situations the model does not tell apart")
+    reasons = []
+    if interval[0] > threshold:
+        stochastic: Answer = "yes"
+    elif interval[1] <= threshold:
+        stochastic = "cannot tell" if joint_matters else "no"
+        if joint_matters:
+            reasons.append(conflict.format(gap.low, gap.high, margin, "one action per state"))
+    elif joint_matters:
+        stochastic = "yes"
+    else:
+        stochastic = "cannot tell"
+        reasons.append(f"the same-state disagreement's interval [{interval[0]:.3f}, {interval[1]:.3f}] straddles the "
+                       f"threshold {threshold}" + _more_episodes(disagreement, interval, threshold, episodes))
+    if dims == 1:
+        return stochastic, "not applicable", "; ".join(reasons)
+    if stochastic == "no":
+        independence: IndependenceAnswer = "holds"
+    elif dependent and stochastic == "yes":
+        independence = "violated"
+    elif joint_matters and stochastic == "yes" and not dependent and interval[0] > threshold:
+        independence = "cannot tell"
+        reasons.append(conflict.format(gap.low, gap.high, margin, "no dependence"))
+    elif joint_matters:
+        independence = "violated"
+    elif stochastic == "yes":
+        independence = "holds"
+    else:
+        independence = "cannot tell"
+    return stochastic, independence, "; ".join(reasons)
+
+
+def _more_episodes(value: float, interval: tuple[float, float], threshold: float, episodes: int | None) -> str:
+    """How many episodes in all would likely shrink `interval` off `threshold` (its width goes as 1/sqrt(episodes))."""
+    if not episodes:
+        return ""
+    half = (interval[1] - interval[0]) / 2
+    distance = abs(value - threshold)
+    factor = MAX_EPISODE_FACTOR if distance <= 0 else min(MAX_EPISODE_FACTOR, (half / distance) ** 2)
+    needed = math.ceil(episodes * max(factor, 1.0))
+    more = "more than " if factor >= MAX_EPISODE_FACTOR else "about "
+    return f" (with {episodes} episodes; {more}{max(needed, episodes + 1)} would likely settle it)"
 
 
 # ------------------------------------------------------------------------------------------ features
@@ -256,24 +411,15 @@ def discretise_actions(
 
 def observation_features(observations: np.ndarray | dict[str, np.ndarray], image_size: int) -> np.ndarray:
     """(N, F) float features: vectors flattened, images (N, H, W, C) block-averaged to image_size^2 x C."""
-    parts = observations.values() if isinstance(observations, dict) else [observations]
-    columns = []
-    for value in parts:
-        value = np.asarray(value)
-        if value.ndim == 4:  # (N, H, W, C) image
-            n, h, w, c = value.shape
-            fh, fw = max(1, h // image_size), max(1, w // image_size)
-            cropped = value[:, : fh * (h // fh), : fw * (w // fw)].astype(np.float32)
-            value = cropped.reshape(n, h // fh, fh, w // fw, fw, c).mean(axis=(2, 4))
-        columns.append(value.reshape(len(value), -1).astype(np.float64))
-    return np.concatenate(columns, axis=1)
+    return np.concatenate([f for _, f in entries(observations, image_size)], axis=1)
 
 
 def neighbourhoods(
     features: np.ndarray, config: AnalysisConfig, rng: np.random.Generator, episode_index: np.ndarray | None = None
 ):
     """(group id, member index, group weights, rule description, coverage, distances); members sorted by
-    group. `distances` (kNN only, else None) is each member's distance to its group's centre, the first member."""
+    group. `distances` (kNN only, else None) is each member's distance to its group's centre, the first member.
+    Distances are Euclidean in `features` as given (the chosen feature space, already scaled)."""
     n = len(features)
     levels = [len(np.unique(features[:, f])) for f in range(features.shape[1])]
     if all(level <= config.exact_max_levels for level in levels):
@@ -289,27 +435,13 @@ def neighbourhoods(
             order = np.argsort(groups, kind="stable")
             rule = f"exact match of observations ({len(keep)} distinct observations seen at least twice)"
             return groups[order], members[order], counts[keep].astype(np.float64), rule, coverage, None
-    std = features.std(axis=0)
-    scaled = (features[:, std > 0] - features[:, std > 0].mean(axis=0)) / std[std > 0]
     k = min(config.k, n - 1)
     if k < 1:
         raise ValueError(f"need at least 2 samples to form neighbourhoods, got {n}")
     centres = np.sort(rng.choice(n, size=min(n, config.max_centres), replace=False))
-    neighbours = np.empty((len(centres), k + 1), dtype=np.int64)
-    distances = np.empty((len(centres), k + 1))
-    for start in range(0, len(centres), 256):  # chunks of the (C, N) distance matrix
-        rows = centres[start : start + 256]
-        chunk = scaled[rows]
-        dist = np.maximum((chunk**2).sum(1)[:, None] - 2 * chunk @ scaled.T + (scaled**2).sum(1)[None], 0.0)
-        if episode_index is not None:  # neighbours come from other demonstrations
-            dist[episode_index[rows][:, None] == episode_index[None, :]] = np.inf
-        dist[np.arange(len(rows)), rows] = -1.0  # the centre itself comes first
-        nearest = np.argpartition(dist, k, axis=1)[:, : k + 1]
-        nearest = np.take_along_axis(nearest, np.argsort(np.take_along_axis(dist, nearest, 1), axis=1), 1)
-        neighbours[start : start + 256] = nearest
-        distances[start : start + 256] = np.sqrt(np.maximum(np.take_along_axis(dist, nearest, 1), 0.0))
+    neighbours, distances = nearest_other_episode(features, centres, k, episode_index)
     groups = np.repeat(np.arange(len(centres)), k + 1)
-    rule = f"{k} nearest neighbours in standardised observation space ({len(centres)} centres)"
+    rule = f"{k} nearest neighbours ({len(centres)} centres)"
     return groups, neighbours.reshape(-1), np.ones(len(centres)), rule, 1.0, distances
 
 
@@ -362,7 +494,8 @@ def _disagreement(groups, values, weights, distances, categorical: bool) -> floa
     # pairs instead confounds distance with density (far neighbours live in sparse regions, away from the
     # decision boundaries of a dense region).
     ranks = distances.shape[1] - 1
-    target, regressor = target.reshape(-1, ranks).mean(axis=0), regressor.reshape(-1, ranks).mean(axis=0)
+    share = weights / weights.sum()  # (C,) per-centre weight (a bootstrap resample's counts)
+    target, regressor = share @ target.reshape(-1, ranks), share @ regressor.reshape(-1, ranks)
     if ranks == 1:
         return float(np.clip(target[0], 0.0, 1.0))
     design = np.stack([np.ones_like(regressor), regressor], axis=1)
@@ -419,11 +552,16 @@ FEW_VALUES = 32
 """A continuous dimension with at most this many distinct values is keyboard- or button-like (ActionConfig.num_bins)."""
 
 
+def _few_valued(actions: np.ndarray, categorical: np.ndarray) -> list[tuple[int, int]]:
+    """(dimension, distinct values) of the continuous dimensions on at most FEW_VALUES values."""
+    few = [(d, len(np.unique(actions[:, d]))) for d in np.flatnonzero(~categorical)]
+    return [(d, n) for d, n in few if n <= FEW_VALUES]
+
+
 def _few_valued_note(actions: np.ndarray, categorical: np.ndarray, names: list[str] | None) -> str:
     """A line on continuous dimensions that take only a few values: a per-dimension Gaussian mixture collapses on
     them, while the binned representation (the likelihood heads' default) models them exactly."""
-    few = [(d, len(np.unique(actions[:, d]))) for d in np.flatnonzero(~categorical)]
-    few = [(d, n) for d, n in few if n <= FEW_VALUES]
+    few = _few_valued(actions, categorical)
     if not few:
         return ""
     listed = ", ".join(f"{names[d] if names else f'a{d}'} ({n})" for d, n in few)
@@ -431,21 +569,29 @@ def _few_valued_note(actions: np.ndarray, categorical: np.ndarray, names: list[s
             "likelihood heads) represent them exactly, a Gaussian mixture per dimension tends to collapse on them")
 
 
-def _verdict(report: StochasticityReport, names: list[str] | None) -> str:
+def _verdict(report: StochasticityReport, names: list[str] | None, config: AnalysisConfig) -> str:
     def name(d: int) -> str:
         return names[d] if names is not None else f"a{d}"
 
     h, h_all = report.conditional_entropy, report.action_entropy
+    low, high = report.disagreement_interval
     lines = [
-        f"stochastic given the observation: {'yes' if report.stochastic else 'no'} "
-        f"(same-state disagreement={report.disagreement:.3f}, H(a|o)={h:.3f} nats of H(a)={h_all:.3f})",
+        f"stochastic given the observation: {report.stochastic_answer} (same-state disagreement={report.disagreement:.3f} "
+        f"[{low:.3f}, {high:.3f}] against {config.disagreement_threshold}, H(a|o)={h:.3f} nats of H(a)={h_all:.3f})",
     ]
-    if report.independence_violated is None:
+    gap = report.likelihood_gap
+    if gap is None:
+        model = ("model-based test: skipped (it needs the episode boundaries and at least LikelihoodGapConfig.folds "
+                 "episodes; AnalysisConfig.likelihood=None turns it off)")
+    else:
+        model = (f"model-based test: the joint head's held-out gain {gap.gap:+.3f} nats/sample [{gap.low:+.3f}, "
+                 f"{gap.high:+.3f}] ({gap.level:.0%}, {gap.episodes} episodes; margin {config.gap_margin})")
+    if report.independence_answer == "not applicable":
         lines.append("independence: not applicable (one action dimension)")
     else:
         tc = report.total_correlation
-        state = "violated" if report.independence_violated else "holds"
-        if not report.stochastic:
+        state = report.independence_answer
+        if report.stochastic_answer == "no":
             state = "holds (the actions are deterministic given the observation)"
         lines.append(
             f"independence: {state} (total correlation={tc.value:.3f} nats, shuffle null {tc.null_mean:.3f}, p={tc.p_value:.2f})"
@@ -455,9 +601,22 @@ def _verdict(report: StochasticityReport, names: list[str] | None) -> str:
                 lines.append(
                     f"  {name(pair.i)}-{name(pair.j)}: MI={pair.mi.value:.3f} nats (null {pair.mi.null_mean:.3f}, p={pair.mi.p_value:.2f})"
                 )
-        if report.independence_violated and not any(pair.mi.dependent for pair in report.pairs):
+        dependent = report.total_correlation.dependent or any(pair.mi.dependent for pair in report.pairs)
+        if report.independence_violated and dependent and not any(pair.mi.dependent for pair in report.pairs):
             lines.append("  no single pair is dependent: the dependence involves three or more dimensions jointly")
-    lines.append(f"neighbourhoods: {report.neighbourhood_rule}; {report.samples} samples, coverage {report.coverage:.0%}")
+    lines.append(model)
+    if report.undecided:
+        lines.append(f"cannot tell: {report.undecided}")
+    lines.append(report.recommendation)
+    if report.copycat:
+        listed = ", ".join(f'"{entry}"' for entry in report.copycat)
+        lines.append(f"warning: observation entries {listed} nearly copy the previous action (the copycat trap); a policy "
+                     f"can learn to repeat itself from them: leave them out with --policy-kwargs "
+                     f"'{{\"ignore\": [{listed}]}}' (EncoderConfig.ignore)")
+    scores = ", ".join(f"{space} {agreement:.2f}" for space, agreement in report.feature_agreement.items())
+    chosen = f" (chosen by neighbours' action agreement: {scores})" if len(report.feature_agreement) > 1 else ""
+    lines.append(f"neighbourhoods: {report.neighbourhood_rule} in {report.feature_space}{chosen}; "
+                 f"{report.samples} samples, coverage {report.coverage:.0%}")
     return "\n".join(lines)
 
 
@@ -489,7 +648,7 @@ def plot_marginals(
         ax.set_title(f"{label} (N={len(column)})")
         fig.tight_layout()
         path = out_dir / f"marginal_{d}.png"
-        fig.savefig(path)
+        save_figure(fig, path)
         plt.close(fig)
         paths.append(str(path))
     return paths

@@ -1,0 +1,142 @@
+"""The dataset doctor on camera-like observations: the feature space chosen by measurement, the model-based test
+and the three answers, on synthetic data whose answers are known."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from stochact import Demonstrations
+from stochact.analysis.advice import recommendation
+from stochact.analysis.features import candidate_spaces
+from stochact.analysis.likelihood_gap import LikelihoodGapConfig, likelihood_gap
+from stochact.analysis.page import headline
+from stochact.analysis.stochasticity import AnalysisConfig, analyze
+
+FAST = AnalysisConfig(shuffles=19, likelihood=LikelihoodGapConfig(steps=150, resamples=300))
+SPACE = spaces.MultiDiscrete([3, 3])
+
+
+def _track(episodes: int, steps: int, seed: int, correlated: bool):
+    """Each episode walks a 1-D track (its position the `pos` entry); at every fifth step it forks. The camera is
+    a noisy frame whose pixels say nothing about the position, so the pixels swamp it in raw observation space.
+    Correlated forks take (RIGHT, HOLD) or (HOLD, DOWN); uncorrelated ones each dimension on its own."""
+    rng = np.random.default_rng(seed)
+    n = episodes * steps
+    position = np.tile(np.arange(steps, dtype=np.float32), episodes) + rng.normal(0, 0.05, n).astype(np.float32)
+    frames = rng.integers(0, 256, (n, 16, 16, 3)).astype(np.uint8)
+    fork = np.tile(np.arange(steps) % 5 == 0, episodes)
+    actions = np.ones((n, 2), np.int64)  # (forward, vertical) = (1, 1) off the forks
+    if correlated:
+        right = rng.random(n) < 0.5
+        actions[fork] = np.where(right[fork, None], [[2, 1]], [[1, 2]])
+    else:
+        actions[fork] = rng.integers(0, 3, (int(fork.sum()), 2))
+    observations = {"image": frames, "pos": position[:, None]}
+    return Demonstrations(observations, actions), np.repeat(np.arange(episodes), steps)
+
+
+def test_candidate_spaces_balance_an_image_against_a_vector():
+    demos, _ = _track(4, 20, 0, correlated=True)
+    names = {s.name: s.features for s in candidate_spaces(demos.observations, image_size=8, image_components=4)}
+    assert list(names) == ["all entries", "balanced entries", "non-image entries", "image components (4 per image)"]
+    assert names["all entries"].shape[1] == 8 * 8 * 3 + 1  # the position is one column of 193
+    assert names["non-image entries"].shape[1] == 1
+    balanced = names["balanced entries"]
+    assert balanced[:, -1].var() == pytest.approx(balanced[:, :-1].var(axis=0).sum(), rel=1e-6)  # equal weight
+
+
+def test_noisy_pixels_do_not_hide_correlated_choices():
+    demos, episodes = _track(20, 30, 0, correlated=True)
+    report = analyze(demos, action_space=SPACE, episode_index=episodes, config=FAST)
+    assert report.feature_space in ("non-image entries", "balanced entries")
+    assert report.feature_agreement[report.feature_space] > report.feature_agreement["all entries"] + 0.1
+    assert report.stochastic_answer == "yes" and report.independence_answer == "violated"
+    assert report.likelihood_gap.low > FAST.gap_margin  # the joint is worth something on held-out episodes
+    assert f"in {report.feature_space} (chosen by neighbours' action agreement" in report.verdict
+    assert "model-based test: the joint head's held-out gain +" in report.verdict
+    saved = json.loads(report.to_json())
+    assert saved["likelihood_gap"]["episodes"] == 20 and saved["stochastic_answer"] == "yes"
+
+
+def test_independent_choices_hold_and_deterministic_actions_are_not_stochastic():
+    demos, episodes = _track(20, 30, 1, correlated=False)
+    report = analyze(demos, action_space=SPACE, episode_index=episodes, config=FAST)
+    assert report.stochastic_answer == "yes" and report.independence_answer != "violated"
+    assert not report.total_correlation.dependent
+    # The brief MLP does not resolve every fork from the position, and its mixture of "always forward" with the
+    # fork's independent draws is dependent: the gain is its confusion, which must not read as "violated".
+    if report.likelihood_gap.low > FAST.gap_margin:
+        assert report.independence_answer == "cannot tell" and "does not tell apart" in report.undecided
+
+    steps = np.tile(np.arange(30), 20)
+    deterministic = Demonstrations(demos.observations, np.stack([steps % 3, (steps // 3) % 3], axis=1))
+    report = analyze(deterministic, action_space=SPACE, episode_index=episodes, config=FAST)
+    assert report.stochastic_answer == "no" and report.independence_answer == "holds"
+
+
+def test_a_borderline_statistic_says_cannot_tell_with_the_episodes_that_would_help():
+    # One fork in 40 steps, 50/50: a disagreement of 0.5 / 40 = 0.0125 against the threshold 0.01, in 6 episodes.
+    rng = np.random.default_rng(3)
+    episodes, steps = 6, 40
+    obs = np.tile(np.arange(steps, dtype=np.float64), episodes)[:, None] + rng.normal(0, 0.01, (episodes * steps, 1))
+    actions = np.ones((episodes * steps, 2), np.int64)
+    actions[np.arange(episodes) * steps + steps // 2, 1] = np.where(rng.random(episodes) < 0.5, 2, 0)
+    config = AnalysisConfig(shuffles=19, likelihood=None)
+    report = analyze(Demonstrations(obs, actions), episode_index=np.repeat(np.arange(episodes), steps), config=config)
+    low, high = report.disagreement_interval
+    assert low <= config.disagreement_threshold < high
+    assert report.stochastic_answer == "cannot tell" and not report.stochastic and report.independence_violated is None
+    assert "straddles the threshold 0.01 (with 6 episodes;" in report.undecided and "would likely settle it" in report.undecided
+    assert "cannot tell:" in report.verdict and "model-based test: skipped" in report.verdict
+    assert headline(report).startswith("This data cannot tell whether the demonstrations are stochastic")
+
+
+def test_likelihood_gap_needs_two_episodes_and_checks_its_config():
+    demos, episodes = _track(2, 10, 0, correlated=True)
+    features = demos.observations["pos"]
+    assert likelihood_gap(features, demos.actions, SPACE, np.zeros(len(features), np.int64)) is None
+    with pytest.raises(ValueError, match="LikelihoodGapConfig.folds must be >= 2"):
+        LikelihoodGapConfig(folds=1)
+    with pytest.raises(ValueError, match="AnalysisConfig needs 0 < level < 1"):
+        AnalysisConfig(level=1.5)
+
+
+def test_an_entry_that_copies_the_previous_action_is_named_with_the_ignore_option():
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (400, 2)).astype(np.float32)
+    episodes = np.repeat(np.arange(10), 40)
+    velocity = np.roll(actions, 1, axis=0) * 0.5 + rng.normal(0, 0.01, (400, 2))  # last step's command, as moved
+    observations = {"pos": rng.normal(size=(400, 3)).astype(np.float32), "vel": velocity.astype(np.float32)}
+    config = AnalysisConfig(shuffles=19, likelihood=None)
+    report = analyze(Demonstrations(observations, actions), episode_index=episodes, config=config)
+    assert report.copycat == ["vel[0:1]", "vel[1:2]"]
+    assert """--policy-kwargs '{"ignore": ["vel[0:1]", "vel[1:2]"]}'""" in report.verdict
+    assert report.recommendation.startswith("method: independent")
+    report = analyze(Demonstrations({"pos": observations["pos"]}, actions), episode_index=episodes, config=config)
+    assert report.copycat == [] and "copycat" not in report.verdict
+
+
+def test_the_recommendation_follows_the_answers():
+    assert recommendation("no", "holds", True, False).startswith("method: deterministic")
+    assert recommendation("yes", "violated", False, False).startswith("method: autoregressive (the dimensions depend")
+    assert recommendation("yes", "cannot tell", False, False).startswith("method: autoregressive (dependence cannot")
+    assert "continuous='bins'" in recommendation("yes", "holds", True, True)
+
+
+@pytest.mark.slow
+def test_random_joints_drawn_as_images_get_the_truth():
+    """A few of the benchmark's random problems (benchmarks/bench_doctor.py runs 20)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "benchmarks" / "bench_doctor.py"
+    spec = importlib.util.spec_from_file_location("bench_doctor", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    results = [bench.run_case(case) for case in bench.random_cases(4)]
+    assert all(r["result"] != "wrong" for r in results), results
+    assert sum(r["result"] == "correct" for r in results) >= 3, results
