@@ -1,6 +1,8 @@
 """The batch-1 sampling paths (one noise draw, incremental autoregressive steps) and `Policy.sample_many`.
 
 The likelihood (`log_prob`, teacher forcing) defines each head's distribution; the samplers are checked against it.
+The autoregressive sampler, which keeps views of its weights between calls, is checked bit for bit against a
+reference that takes them afresh on every call.
 """
 
 import itertools
@@ -11,6 +13,7 @@ import torch
 from gymnasium import spaces
 
 import stochact
+from stochact.heads.distributions import draw_noise, sample_with_noise
 
 METHODS = stochact.methods()
 VECTOR = spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -147,3 +150,109 @@ def test_a_cpu_generator_seeds_a_cuda_policy(method):
     obs = observations(VECTOR, 4)
     first = policy.sample_many(obs, 8, generator=torch.Generator().manual_seed(0))
     np.testing.assert_array_equal(first, policy.sample_many(obs, 8, generator=torch.Generator().manual_seed(0)))
+
+
+def reference_autoregressive_sample(head, features, generator):
+    """`AutoregressiveHead.sample` with every weight view taken afresh from the parameters on each call, op for op
+    the same arithmetic: the views the head keeps between calls must give the same bits."""
+    batch, num_dims, cfg = len(features), len(head.dims), head.config
+    gumbels, normals = draw_noise(head.dims, cfg.num_components, batch, generator, features.device)
+    normals = iter(n.mul_(0.0) if cfg.low_noise else n for n in normals)
+    first = head.first_weight
+    pre = torch.addmm(head.first_bias, features, first[: head.feature_dim])
+    blocks = pre.view(batch, num_dims, head.hidden).unbind(1)
+    values = []
+    for k, dim in enumerate(head.dims):
+        h = blocks[k].relu()
+        for i in range(len(head.weights)):
+            h = torch.addmm(head.biases[i][k], h, head.weights[i][k])
+            if i < len(head.weights) - 1:
+                h = h.relu_()
+        h = h[:, : head.sizes[k]]
+        value = sample_with_noise(dim, h, gumbels[k], None if dim.kind == "categorical" else next(normals), cfg)
+        values.append(value)
+        if k < num_dims - 1:
+            if dim.kind == "categorical":
+                pre.add_(first.index_select(0, value + head.offsets[k]))
+            else:
+                pre.addmm_(value.unsqueeze(1), first[head.offsets[k] : head.offsets[k] + 1])
+    out = torch.stack(values, dim=1).float()
+    return out if head.inverse_order is None else out.index_select(1, head.inverse_order)
+
+
+AUTOREGRESSIVE_SPECS = {
+    "categorical": (DISCRETE, {}),
+    "continuous-binned": (spaces.Box(-1.0, 1.0, (3,), np.float32), {"continuous": "bins"}),
+    "continuous-values": (spaces.Box(-1.0, 1.0, (3,), np.float32), {"continuous": "values"}),
+    "continuous-values-low-noise": (spaces.Box(-1.0, 1.0, (2,), np.float32), {"continuous": "values", "low_noise": True}),
+    "mixed": (spaces.Tuple((spaces.Discrete(3), spaces.Box(-5, 5, (2,), np.float32))), {"continuous": "values"}),
+    "mixed-reordered-top-p": (
+        spaces.Tuple((spaces.Discrete(3), spaces.Box(-5, 5, (2,), np.float32))),
+        {"continuous": "values", "order": (2, 0, 1), "top_p": 0.9},
+    ),
+    "one-hidden-layer": (DISCRETE, {"hidden_sizes": (32,)}),
+}
+
+
+def _autoregressive_head(name):
+    action_space, options = AUTOREGRESSIVE_SPECS[name]
+    policy = stochact.make_policy("autoregressive", VECTOR, action_space, **{**SMALL, **options})
+    _sharpen(policy, 3.0)
+    with torch.no_grad():  # strong coupling between dimensions, so a dropped or misplaced update changes samples
+        policy.head.first_weight[policy.head.feature_dim :] *= 5.0
+    return policy.head
+
+
+def _features(head, batch, seed):
+    return torch.randn(batch, head.feature_dim, generator=torch.Generator().manual_seed(1000 + seed))
+
+
+@pytest.mark.parametrize("name", list(AUTOREGRESSIVE_SPECS))
+@pytest.mark.parametrize("batch", [1, 64])
+def test_autoregressive_sample_is_bit_identical_to_the_reference(name, batch):
+    head = _autoregressive_head(name)
+    for seed in range(4):
+        features = _features(head, batch, seed)
+        with torch.inference_mode():
+            fast = head.sample(features, torch.Generator().manual_seed(seed))
+            reference = reference_autoregressive_sample(head, features, torch.Generator().manual_seed(seed))
+        assert fast.shape == (batch, len(head.dims))
+        assert torch.equal(fast, reference), f"seed {seed}: {fast[:2]} vs {reference[:2]}"
+    if batch == 64:
+        assert len(torch.unique(fast, dim=0)) > 1, "the draws should vary across the batch"
+
+
+def test_autoregressive_sampling_follows_weight_updates_in_place_and_replaced():
+    """The kept weight views see an optimiser step and `load_state_dict` (in place), and are made again when the
+    parameters get new storage (`load_state_dict(assign=True)`, a dtype change)."""
+    head = _autoregressive_head("mixed")
+    features = _features(head, 8, 0)
+
+    def check():
+        with torch.no_grad():
+            fast = head.sample(features, torch.Generator().manual_seed(5))
+            reference = reference_autoregressive_sample(head, features, torch.Generator().manual_seed(5))
+        assert torch.equal(fast, reference)
+        return fast
+
+    before = check()
+    optimiser = torch.optim.SGD(head.parameters(), lr=0.5)
+    loss = -head.log_prob(features, before).mean()
+    loss.backward()
+    optimiser.step()
+    after_step = check()
+    assert not torch.equal(after_step, before), "the step should change some draw"
+
+    other = _autoregressive_head("mixed")
+    with torch.no_grad():
+        for parameter in other.parameters():
+            parameter.add_(0.3)
+    head.load_state_dict(other.state_dict())
+    loaded = check()
+    head.load_state_dict(_autoregressive_head("mixed").state_dict(), assign=True)
+    assert torch.equal(check(), before)
+    assert not torch.equal(loaded, before)
+
+    head.double()
+    features = features.double()
+    check()

@@ -7,15 +7,18 @@ D per-dimension MLPs' later layers are stacked into (D, in, out) tensors, so tea
 per layer, and a sampling step is `addmm` on a (in, out) slice, the fastest layout at batch 1.
 
 Training feeds the expert's earlier dimensions (teacher forcing), so every dimension's loss comes from one pass.
-Sampling goes one dimension after another, but cheaply, because at batch 1 the cost is the number of ops, not
-their size: the features' projection for every dimension is one matmul, all noise is one draw, and once
-dimension j is sampled its encoding's contribution to every later dimension is added with one row look-up (one-hot
-times a matrix is a row), so dimension k costs its own MLP and about three ops more.
+Sampling goes one dimension after another, with as few ops as the sequence allows: the features' projection for
+every dimension is one matmul, all noise is one draw, and once dimension j is sampled its encoding's contribution to
+every later dimension is added with one row look-up (one-hot times a matrix is a row), so dimension k costs its own
+MLP and about three ops more. The per-dimension views of the weights that sampling reads are made once and kept
+while the parameters keep their storage (`_sampling_plan`). What remains at batch 1 is mostly the D matrix-vector
+products themselves, which read D times the weights of the independent head's one MLP.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -31,7 +34,21 @@ from stochact.heads.distributions import (
     sample_with_noise,
 )
 from stochact.heads.independent import IndependentConfig
-from stochact.spaces import ActionSpec
+from stochact.spaces import ActionDim, ActionSpec
+
+
+class SamplingStep(NamedTuple):
+    """What sampling one dimension reads, as views of the head's parameters."""
+
+    dim: ActionDim
+    hidden: tuple[tuple[torch.Tensor, torch.Tensor], ...]
+    """Its hidden layers after the first, each (weight (in, out), bias (out,)), each followed by a ReLU."""
+    output: tuple[torch.Tensor, torch.Tensor]
+    """Its output layer, (weight (hidden, padded), bias (padded,))."""
+    size: int | None
+    """The columns of the output layer it uses, or None when that is every column (no padding to drop)."""
+    rows: torch.Tensor | None
+    """The rows of layer 1 its encoding feeds, (width, D * hidden); None for the last dimension, which feeds none."""
 
 
 @dataclass
@@ -85,6 +102,7 @@ class AutoregressiveHead(Head):
         identity = list(order) == sorted(order)
         inverse = torch.tensor([order.index(i) for i in range(num_dims)])
         self.register_buffer("inverse_order", None if identity else inverse, persistent=False)
+        self._plan: tuple[tuple[int, ...], tuple[torch.Tensor, torch.Tensor, list[SamplingStep]]] | None = None
 
     def _teacher_forced(self, features: torch.Tensor, ordered: torch.Tensor) -> list[torch.Tensor]:
         """Every dimension's distribution parameters given the earlier ones of `ordered` (generation order)."""
@@ -118,33 +136,51 @@ class AutoregressiveHead(Head):
         nll = -self.log_prob(features, actions).mean()
         return nll, {"nll": nll.item()}
 
+    def _sampling_plan(self) -> tuple[torch.Tensor, torch.Tensor, list[SamplingStep]]:
+        """Layer 1's feature rows (F, D * hidden), its bias and every dimension's `SamplingStep`, all views of the
+        parameters without autograd history (sampling updates its activations in place, so it cannot carry
+        gradients anyway). Made once and reused while the parameters keep their storage: an optimiser step or
+        `load_state_dict` writes in place, which the views see; `.to()`, a dtype change or loading with `assign=True`
+        gives new storage, and the plan is made again."""
+        key = tuple(p.data_ptr() for p in (self.first_weight, self.first_bias, *self.weights, *self.biases))
+        if self._plan is None or self._plan[0] != key:
+            with torch.inference_mode(False), torch.no_grad():  # plain views, usable outside inference mode too
+                self._plan = key, self._make_plan()
+        return self._plan[1]
+
+    def _make_plan(self) -> tuple[torch.Tensor, torch.Tensor, list[SamplingStep]]:
+        first, padded, last = self.first_weight, self.weights[-1].shape[2], len(self.dims) - 1
+        per_dim = zip(*[zip(w.unbind(0), b.unbind(0)) for w, b in zip(self.weights, self.biases)])  # D x layers
+        steps = []
+        for k, (dim, layers, size) in enumerate(zip(self.dims, per_dim, self.sizes)):
+            rows = first[self.offsets[k] : self.offsets[k] + self.widths[k]] if k < last else None
+            steps.append(SamplingStep(dim, layers[:-1], layers[-1], size if size < padded else None, rows))
+        return first[: self.feature_dim], self.first_bias.detach(), steps
+
     def sample(self, features, generator=None):
-        batch, num_dims, last = len(features), len(self.dims), len(self.weights) - 1
-        cfg = self.config
+        batch, cfg = len(features), self.config
+        feature_rows, first_bias, steps = self._sampling_plan()
         gumbels, normals = draw_noise(self.dims, cfg.num_components, batch, generator, features.device)
         normals = iter(n.mul_(0.0) if cfg.low_noise else n for n in normals)
-        first = self.first_weight
         # Mask-free: the unmasked entries of a row only reach the blocks of dimensions already sampled.
-        pre = torch.addmm(self.first_bias, features, first[: self.feature_dim])  # (B, D * hidden), updated in place
-        blocks = pre.view(batch, num_dims, self.hidden).unbind(1)  # D x (B, hidden), views into `pre`
-        # Per dimension, its (weight (in, out), bias) for layers 2..: unbinding once is cheaper than indexing per step.
-        layers = list(zip(*[zip(w.unbind(0), b.unbind(0)) for w, b in zip(self.weights, self.biases)]))
+        pre = torch.addmm(first_bias, features, feature_rows)  # (B, D * hidden), updated in place
+        blocks = pre.view(batch, len(steps), self.hidden).unbind(1)  # D x (B, hidden), views into `pre`
         values = []
-        for k, dim in enumerate(self.dims):
+        for k, step in enumerate(steps):
             h = blocks[k].relu()
-            for i, (weight, bias) in enumerate(layers[k]):
-                h = torch.addmm(bias, h, weight)
-                if i < last:
-                    h = h.relu_()
-            if self.sizes[k] < h.shape[1]:
-                h = h[:, : self.sizes[k]]  # drop the output layer's padding
-            value = sample_with_noise(dim, h, gumbels[k], None if dim.kind == "categorical" else next(normals), cfg)
+            for weight, bias in step.hidden:
+                h = torch.addmm(bias, h, weight).relu_()
+            h = torch.addmm(step.output[1], h, step.output[0])
+            if step.size is not None:
+                h = h[:, : step.size]  # drop the output layer's padding
+            categorical = step.dim.kind == "categorical"
+            value = sample_with_noise(step.dim, h, gumbels[k], None if categorical else next(normals), cfg)
             values.append(value)
-            if k < num_dims - 1:  # add the sampled dimension's encoding @ its rows to later dimensions' layer 1
-                if dim.kind == "categorical":
-                    pre.add_(first.index_select(0, value + self.offsets[k]))  # one-hot @ rows = one row, (B, D*hidden)
+            if step.rows is not None:  # add the sampled dimension's encoding @ its rows to later dimensions' layer 1
+                if categorical:
+                    pre.add_(step.rows.index_select(0, value))  # one-hot @ rows = one row, (B, D * hidden)
                 else:
-                    pre.addmm_(value.unsqueeze(1), first[self.offsets[k] : self.offsets[k] + 1])  # (B, 1) @ (1, D*hidden)
+                    pre.addmm_(value.unsqueeze(1), step.rows)  # (B, 1) @ (1, D * hidden)
         out = torch.stack(values, dim=1).float()  # (B, D) in generation order
         return out if self.inverse_order is None else out.index_select(1, self.inverse_order)
 
