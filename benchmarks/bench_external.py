@@ -14,8 +14,8 @@ per (task, method, seed) cell, then one per (task, method) with the success pool
 interval.
 
 By default the policies do not see the 11 velocity entries of Fetch's observation (`WITHOUT_VELOCITIES`): with them,
-the likelihood heads learned that a gripper at rest has arrived, and once they drew a stop they stayed (README,
-"Third-party tasks").
+the likelihood heads learned that a gripper at rest has arrived, and once they drew a stop they stayed (docs/results/README.md,
+"Why the velocities are hidden").
 """
 
 from __future__ import annotations

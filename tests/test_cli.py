@@ -12,6 +12,8 @@ from stochact.cli import app
 from stochact.data.collect import collect
 from tests.gridworld import make_grid_expert
 
+pytestmark = pytest.mark.robotics
+
 runner = CliRunner()
 
 
@@ -138,3 +140,54 @@ def test_eval_records_the_success_signal_and_time_limit(grid_run):
     assert report["successes"] == 0 and sum(report["failures"].values()) == 2
     _assert_one_line_error(_run(*args, "--success-key", "goal"), "never reported info['goal']")
     _assert_one_line_error(_run(*args, "--success-key", "is_success", "--success-reward", 1), "not both")
+
+
+def test_a_batch_larger_than_the_dataset_is_refused_with_its_size(tmp_path, grid_run):
+    samples = json.loads((grid_run / "run" / "task.json").read_text())["samples"]
+    _assert_one_line_error(
+        _run("train", grid_run / "grid.hdf5", "-m", "independent", "--batch-size", 20_000_000, "--out", tmp_path / "r"),
+        f"--batch-size 20000000 is larger than", f"{samples} samples; pass at most {samples}",
+    )
+    assert not any((tmp_path / "r").iterdir())
+
+
+def test_a_missing_optional_dependency_names_its_extra(tmp_path, grid_run, monkeypatch):
+    import importlib.util
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # `import pyarrow` now fails as if it were not installed
+    _assert_one_line_error(
+        _run("export", grid_run / "grid.hdf5", "--fps", 10, "--out", tmp_path / "lerobot"),
+        'stochact export needs the formats extra (module pyarrow is missing): pip install "stochact[formats]"',
+    )
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "tensorboard" else find_spec(name, *a))
+    _assert_one_line_error(
+        _run("train", grid_run / "grid.hdf5", "-m", "independent", "--tensorboard", tmp_path / "tb", "--out", tmp_path / "r"),
+        "stochact train needs the formats extra (module tensorboard is missing)",
+    )
+
+
+def test_an_unknown_expert_option_stops_eval_before_any_rollout(tmp_path, monkeypatch):
+    import stochact.evaluate
+
+    data, run = tmp_path / "car.hdf5", tmp_path / "run"
+    assert _run("collect", "stochact/DriveStraight-v0", "-n", 1, "--out", data, "--no-progress").exit_code == 0
+    assert _run("train", data, "-m", "independent", "--steps", 2, "--out", run, "--no-progress").exit_code == 0
+
+    def no_rollouts(*args, **kwargs):
+        raise AssertionError("rolled out before checking the demonstrator's options")
+
+    monkeypatch.setattr(stochact.evaluate, "_run_share", no_rollouts)
+    _assert_one_line_error(
+        _run("eval", run, "-n", 1, "--num-envs", 1, "--expert-options", '{"NOPE": 1}'),
+        "DriveStraightExpert has no setting 'NOPE'",
+    )
+
+
+def test_non_finite_float_options_are_refused(tmp_path, grid_run):
+    for option, value in (("--lr", "inf"), ("--ema-decay", "nan")):
+        _assert_one_line_error(
+            _run("train", grid_run / "grid.hdf5", "-m", "independent", option, value, "--out", tmp_path / "r"),
+            f"{option} must be a finite number, got {value}",
+        )

@@ -16,6 +16,8 @@ from stochact.data.collect import collect
 from stochact.data.hdf5 import load_demonstrations
 from tests.gridworld import make_grid_expert
 
+pytestmark = pytest.mark.slow  # trains heads to convergence or starts processes: the slow tier
+
 ROOT = Path(__file__).resolve().parents[1]
 STEPS, BATCH = 6, 16
 TOLERANCE = 1e-5

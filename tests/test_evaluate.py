@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import gymnasium
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -13,8 +14,19 @@ from gymnasium import spaces
 import stochact
 from stochact.data.collect import collect
 from stochact.data.hdf5 import load_demonstrations
-from stochact.evaluate import EvalResult, FidelityConfig, evaluate, mode_entropy, wilson_interval
+from stochact.evaluate import (
+    EvalResult,
+    FidelityConfig,
+    demonstration_mode_counts,
+    evaluate,
+    mode_entropy,
+    mode_shares,
+    wilson_interval,
+)
 from tests.gridworld import SIZE, make_grid_expert
+
+pytestmark = pytest.mark.robotics
+
 
 GRID = "tests.gridworld:GridWorld-v0"
 BOX = spaces.Box(0.0, float(SIZE), (2,), np.float32)
@@ -120,9 +132,13 @@ def test_result_json_round_trip(tmp_path):
 
 def test_video_gif(tmp_path):
     path = tmp_path / "rollouts.gif"
+    victim = tmp_path / "victim.gif"
+    victim.write_bytes(b"someone's file")
+    path.symlink_to(victim)  # a planted link is replaced, not written through
     evaluate(ScriptedGridPolicy(), GRID, {}, 1, num_envs=1, fidelity=None, video=path, video_episodes=2)
     frames = iio.imread(path, index=None)
     assert frames.shape[0] == 2 * (2 * SIZE + 1)  # two episodes of 6 steps, plus their first frames
+    assert not path.is_symlink() and victim.read_bytes() == b"someone's file"
     with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
         evaluate(ScriptedGridPolicy(), GRID, {}, 1, num_envs=1, fidelity=None, video=tmp_path / "x.avi")
 
@@ -151,3 +167,16 @@ def test_trained_joint_model_beats_independent_on_the_gridworld(tmp_path):
     assert results["autoregressive"].success_rate >= 0.9
     assert results["independent"].success_rate < results["autoregressive"].success_rate
     assert results["autoregressive"].fidelity.off_support_rate < results["independent"].fidelity.off_support_rate
+
+
+def test_mode_shares_of_successes_sit_beside_the_demonstrations():
+    assert demonstration_mode_counts(["slow", None, "fast", "slow"]) == {"slow": 2, "fast": 1}
+    assert mode_shares({"slow": 1, "medium": 3, "fast": 0}) == {"slow": 0.25, "medium": 0.75, "fast": 0.0}
+    assert mode_shares({"slow": 0}) is None
+    env = gymnasium.make("stochact/DriveStraight-v0")
+    policy = stochact.make_policy("independent", env.observation_space, env.action_space, trunk_sizes=(8,), feature_dim=4)
+    result = evaluate(policy, "stochact/DriveStraight-v0", episodes=2, num_envs=1, fidelity=None, diagnostics=None,
+                      demonstration_modes={"slow": 1, "fast": 3})
+    assert result.demonstration_mode_shares == {"slow": 0.25, "fast": 0.75}
+    assert result.mode_shares is None or abs(sum(result.mode_shares.values()) - 1) < 1e-9
+    assert EvalResult.from_dict(result.to_dict()).demonstration_mode_shares == {"slow": 0.25, "fast": 0.75}

@@ -13,7 +13,10 @@ import pytest
 
 from stochact.evaluate import evaluate
 
+
 pytest.importorskip("gymnasium_robotics")
+
+pytestmark = pytest.mark.robotics
 
 MAZE = "gymnasium_robotics:PointMaze_UMaze-v3"
 MAZE_KWARGS = {"continuing_task": False}  # the episode ends, with info["success"], at the goal

@@ -34,7 +34,8 @@ class ActionConfig:
     """"bins": a categorical over `num_bins` bins per continuous dimension; "values": the value itself, which the
     likelihood heads model with a Gaussian mixture (the paper's GMM baseline); "auto": bins for the heads that model
     a likelihood over categories (independent, autoregressive, variational, joint), values for the others
-    (deterministic regression, GANs). Measured on third-party data, README "Continuous actions"."""
+    (deterministic regression, GANs, diffusion, flow). Measured on third-party data and random joints:
+    docs/results/README.md, "Continuous actions and bins"."""
     num_bins: int = 32
     """Bins per continuous dimension. A dimension with at most this many distinct values in the demonstrations gets
     one bin per value, and decodes to exactly those values."""

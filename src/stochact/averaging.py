@@ -1,8 +1,8 @@
 """An exponential moving average (EMA) of a policy's weights, the policy that training hands back when asked for one.
 
 With 15 demonstrations and a constant learning rate, the last Adam step decides a lot: two seeds of one setting can
-end tens of points apart in success. Averaging the weights over the last few hundred steps (as image policies such
-as Diffusion Policy do) smooths that out at no training cost. The average starts as a copy of the weights, and its
+end far apart in success (docs/results/README.md, "From pixels"). Averaging the weights over the last few hundred
+steps (as image policies such as Diffusion Policy do) smooths that out at no training cost. The average starts as a copy of the weights, and its
 decay warms up as min(decay, (1 + n) / (10 + n)) after n updates, so that the untrained initial weights do not linger
 in it. Only parameters are averaged; buffers (the normalisation statistics, fitted before training) are copied.
 """

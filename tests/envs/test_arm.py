@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium
@@ -14,6 +15,8 @@ from gymnasium.utils.env_checker import check_env
 
 import stochact.envs  # noqa: F401  (registers the tasks)
 from stochact.envs.arm.base import ASSETS
+
+pytestmark = pytest.mark.robotics
 
 ARM_TASKS = ["stochact/Reach-v0", "stochact/PushPen-v0", "stochact/PickPlace-v0"]
 

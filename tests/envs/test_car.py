@@ -9,6 +9,9 @@ import stochact  # noqa: F401  (registers the tasks)
 from stochact.envs.car import Car, CarParams, Line, MotorParams, PlainFloor, default_course
 from stochact.envs.car.track import Arc
 
+pytestmark = pytest.mark.robotics
+
+
 CAR_TASKS = ["stochact/DriveStraight-v0", "stochact/LineFollow-v0"]
 
 

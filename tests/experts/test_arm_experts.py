@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium
@@ -13,6 +14,8 @@ import pytest
 import stochact.envs  # noqa: F401  (registers the tasks)
 from stochact.experts import make_expert
 from stochact.experts.arm import PickPlaceExpert, PushPenExpert, ReachExpert
+
+pytestmark = pytest.mark.robotics
 
 ARM_EXPERTS = {
     "stochact/Reach-v0": ReachExpert,

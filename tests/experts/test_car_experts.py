@@ -8,6 +8,8 @@ import stochact  # noqa: F401  (registers the tasks)
 from stochact.experts import make_expert
 from stochact.experts.car import DriveStraightExpert, DriveStraightStyle, LineFollowStyle
 
+pytestmark = pytest.mark.robotics
+
 
 def _episodes(env, expert, choose, n, seed=0):
     """Run n episodes; `choose(expert)` gives each action. Returns (successes, completion times)."""

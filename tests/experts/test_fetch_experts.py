@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium
@@ -18,6 +19,8 @@ from stochact.data.hdf5 import load_demonstrations
 from stochact.experts import make_expert
 from stochact.experts.base import independent_marginals
 from stochact.experts.fetch import PUSH_MODES, PickAndPlaceExpert, PushExpert, block_frame, read_state, way_past
+
+pytestmark = pytest.mark.robotics
 
 FETCH_EXPERTS = {"FetchPickAndPlace-v4": PickAndPlaceExpert, "FetchPush-v4": PushExpert}
 

@@ -20,6 +20,8 @@ SequenceDataset = pytest.importorskip("robomimic.utils.dataset").SequenceDataset
 from stochact.cli import app  # noqa: E402
 from stochact.data.hdf5 import ARRAY_OBS_KEY, load_demonstrations  # noqa: E402
 
+pytestmark = pytest.mark.peers
+
 REACH_IMAGE = {"obs_mode": "image", "image_size": 24}
 """A camera image (robomimic's rgb modality) beside low-dim keys, and MultiDiscrete actions."""
 

@@ -1,22 +1,17 @@
-"""The simulated Dobot on a pty, a camera fed from a recorded video, and the env registered as the lead will."""
+"""The simulated Dobot on a pty and a camera fed from a recorded video."""
 
 import os
-import sys
 from pathlib import Path
 
-import gymnasium
 import numpy as np
 import pytest
 
 pytest.importorskip("serial")
 cv2 = pytest.importorskip("cv2")
 
-sys.path.insert(0, str(Path(__file__).parent))
-from dobot_sim import SimulatedDobot  # noqa: E402
+from tests.robots.dobot_sim import SimulatedDobot  # noqa: E402
 
 ENV_ID = "stochact/DobotReal-v0"
-if ENV_ID not in gymnasium.registry:  # until stochact.envs registers it
-    gymnasium.register(id=ENV_ID, entry_point="stochact.robots.env:DobotRealEnv", max_episode_steps=300)
 
 FAST = {"time_scale": 4.0, "settle_s": 20.0}
 """Driver options for the simulator: the control clock 4x real time, and a generous wait for each step's move, so

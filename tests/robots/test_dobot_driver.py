@@ -11,7 +11,7 @@ from stochact.robots import ArmAlarm, RobotError, WorkspaceError
 from stochact.robots.dobot import FrameReader, DobotConfig, DobotMagician, alarm_codes, open_error, pack
 from stochact.robots.driver import Workspace
 
-from conftest import FAST
+from tests.robots.conftest import FAST
 
 
 def test_frames_match_the_published_protocol():

@@ -20,7 +20,7 @@ from stochact.robots.env import make_arm_env
 from stochact.teleop.inputs import ArmMapper, Command, Controls
 from stochact.teleop.session import Recorder
 
-from conftest import ENV_ID, FAST, VIDEO_SIZE
+from tests.robots.conftest import ENV_ID, FAST, VIDEO_SIZE
 
 # +x three steps, -y two steps while closing the gripper, then up one.
 SCRIPT = [[2, 1, 1, 0]] * 3 + [[1, 0, 1, 1]] * 2 + [[1, 1, 2, 1]]

@@ -8,6 +8,7 @@ without them.
 
 import os
 
+
 os.environ.setdefault("MUJOCO_GL", "egl")  # this process renders the expected pictures headless
 
 import select
@@ -27,6 +28,8 @@ import stochact
 from stochact.data.hdf5 import load_demonstrations
 from stochact.link.auth import generate_key, write_key
 from stochact.teleop.session import TeleopConfig
+
+pytestmark = pytest.mark.desktop
 
 SRC = Path(stochact.__file__).resolve().parents[1]
 PICTURE_WITHIN_S = 60.0

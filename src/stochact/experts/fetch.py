@@ -254,7 +254,8 @@ class PushExpert(Expert):
     SPLIT_DISTANCE = 0.0
     """Grip distance (m) from the block's centre down to which every route drives straight at a block in the way,
     so that the routes part only next to it, as the paper's Reach modes part at the obstacle (0: they part where
-    the grip starts). `bench_external.py --push-split` sets it (measured at 9 cm: it moved no head apart, README)."""
+    the grip starts). `bench_external.py --push-split` sets it (measured at 9 cm, it moved no head apart:
+    docs/results/README.md, "Third-party tasks")."""
 
     def __init__(self, env: gymnasium.Env, seed: int | None = None):
         super().__init__(env, seed)

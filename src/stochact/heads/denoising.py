@@ -40,21 +40,17 @@ class DenoisingConfig(HeadConfig):
     low_noise_emphasis: float = 1.0
     """Training draws noise levels s in [0, 1] (0: the clean action) from Beta(1, p), density p (1 - s)^(p - 1): 1 is
     uniform (DDPM's and rectified flow's rule); larger spends more updates near the data. Uniform, because the noisy
-    levels are where a sample picks its mode: with p = 3, on seed 0 (50 episodes; Fetch 30), diffusion reached 0% on
-    Reach, 12% on PushPen, 38% on PickPlace and 6% on FetchPickAndPlace, and flow 58% on Reach and 26% on
-    FetchPickAndPlace, where p = 1 gives 60%, 88%, 92%, 47%, 98% and 67%. The price is on smooth continuous joints:
-    on the random continuous joint of the tests, off-support rose from 1.4% to 5.3% (diffusion) and 2.3% to 5.6%
-    (flow)."""
+    levels are where a sample picks its mode: weighting training towards low noise mixed the modes on the arm and
+    Fetch tasks, at some cost in fit on smooth continuous joints (docs/results/README.md, "Diffusion and flow")."""
     noise_draws: int = 4
     """Noised copies of each training action per step, each at its own noise level and noise: the denoiser learns
     from K (level, noise) pairs per action for one pass of the encoder, a quarter of the gradient noise at 4 for
-    little extra time (the denoiser is a small MLP). At 3000 steps, 4 instead of 1 raised diffusion on
-    FetchPickAndPlace from 57% to 81% and lowered the off-support share on the tests' random continuous joint from
-    4.1% to 2.5% (flow: 5.6% to 3.3%) (README, "Beyond the paper")."""
+    little extra time (the denoiser is a small MLP). Several draws raised success and tightened the fit to random
+    continuous joints at the same number of steps (docs/results/README.md, "Diffusion and flow")."""
     lr_scale: float = 3.0
     """The optimiser starts at the training learning rate times this and decays it to 0 on a cosine over training
     (Diffusion Policy's schedule): the regression targets are noisy, so a large early step and a small late one beat
-    a constant one (on random continuous joints, 1e-3 constant leaves about twice the off-support rate)."""
+    a constant one (on random continuous joints; docs/results/README.md, "Diffusion and flow")."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -8,7 +8,7 @@ first step starts from pure noise. Each step's estimate of the clean action is c
 as Diffusion Policy clips to its [-1, 1] normalisation: with noise prediction, the first steps divide by a signal
 scale near 0 and would otherwise throw the estimate far outside the data. The step then continues with the noise
 that the clipped estimate implies, not the network's, so that each iterate stays a consistent noisy sample (with
-the network's noise, more steps mixed the modes of categorical dimensions: 17% off-support at 20 steps). The encoding of categorical dimensions
+the network's noise, more steps mixed the modes of categorical dimensions). The encoding of categorical dimensions
 (+-1 one-hots, decoded by argmax) is `stochact.heads.denoising`'s.
 """
 
@@ -30,16 +30,16 @@ UNFITTED_RANGE = 3.0
 @dataclass
 class DiffusionConfig(DenoisingConfig):
     sampling_steps: int = 20
-    """As `DenoisingConfig.sampling_steps`, 20 by measurement: on the 12 random continuous joints of
-    `benchmarks/bench_random_joints.py`, 10 DDIM steps left 1-5% of the samples off thin supports (4 problems over
-    3%), 20 left 0.4-2.0% on every one; on our tasks success stayed within the intervals and on FetchPush it rose from
-    23% to 40% (README, "Beyond the paper"). Batch-1 latency on one CPU thread: 1.8 ms (1.1 ms at 10)."""
+    """As `DenoisingConfig.sampling_steps`, 20 by measurement: against 10, 20 DDIM steps about halve the share of
+    samples off thin supports on the random continuous joints of `benchmarks/bench_random_joints.py`, keep our tasks'
+    success and raise FetchPush's, for twice the network evaluations per sample (docs/results/README.md, "Diffusion
+    and flow")."""
     train_timesteps: int = 100
     """Discrete noise levels of DDPM training (Diffusion Policy uses 100); DDIM samples a subset of them."""
     eta: float = 1.0
     """DDIM's stochasticity (Song et al.'s eta): 0 is the deterministic DDIM step, 1 re-draws as much fresh noise at
-    each step as DDPM's ancestral sampler. 1 by measurement: on our five tasks it raised success everywhere (Reach
-    52% to 78%, PushPen 91% to 95%, PickPlace 90% to 95%; README, "Beyond the paper") and left Fetch unchanged."""
+    each step as DDPM's ancestral sampler. 1 by measurement: on our five tasks it raised success, most on Reach, and
+    left Fetch unchanged (docs/results/README.md, "Diffusion and flow")."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -36,8 +36,9 @@ class MixtureConfig(HeadConfig):
     top_p: float = 1.0
     """Nucleus sampling: each categorical choice (a category, a bin, a mixture component) is drawn from the most
     probable choices that make up this much of its mass; 1 samples the full distribution. A policy that samples a
-    1%-likely wrong choice at each of 50 steps errs in 40% of episodes, where the demonstrator never did: truncating
-    the tail drops the model's residual uncertainty and keeps every mode that carries real mass."""
+    1%-likely wrong choice at each of 50 steps errs in 1 - 0.99^50 (about 40%) of episodes, where the demonstrator
+    never did: truncating the tail drops the model's residual uncertainty and keeps every mode that carries real
+    mass."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -21,19 +21,19 @@ class FlowConfig(DenoisingConfig):
     """Flow matching's options are the shared denoising ones, with more noise draws.
 
     `sampling_steps` stays at 10 Euler steps. Integrating more exactly (20 Euler steps, or the midpoint solver at 10
-    evaluations) halves the share of samples off thin supports on random continuous joints (1-5% to 0.6-2.5%), but
-    on the car success moved down (LineFollow 96% to 95% and 94%, DriveStraight 100% to 99% and 97%; README, "Beyond
-    the paper"): a user whose actions lie on thin supports should ask for `solver="midpoint"`."""
+    evaluations) halves the share of samples off thin supports on random continuous joints, but on the car success
+    moved down (docs/results/README.md, "Diffusion and flow"): a user whose actions lie on thin supports should ask
+    for `solver="midpoint"`."""
 
     noise_draws: int = 8
-    """As `DenoisingConfig.noise_draws`, 8 by measurement: against 4, flow kept its success on our tasks and Fetch
-    and recovered LineFollow (93% to 96% of laps), and off-support on the tests' random continuous joint fell from
-    3.3% to 2.0% (README, "Beyond the paper")."""
+    """As `DenoisingConfig.noise_draws`, 8 by measurement: against 4, flow kept its success on our tasks and Fetch,
+    recovered LineFollow and fitted the tests' random continuous joint more closely (docs/results/README.md,
+    "Diffusion and flow")."""
     solver: Literal["euler", "midpoint"] = "euler"
     """How the velocity is integrated from t = 0 to 1 with `sampling_steps` network evaluations: "euler" takes that
     many steps; "midpoint" (second-order Runge-Kutta) takes half as many, each evaluating the velocity at its start
-    and then at its middle, and needs an even `sampling_steps`. At 10 evaluations it left 0.7-2.5% of the samples off
-    the supports of 12 random continuous joints (Euler: 1.1-4.7%), as Euler does with 20, at Euler's cost."""
+    and then at its middle, and needs an even `sampling_steps`. At 10 evaluations it fits random continuous joints
+    as closely as 20 Euler steps do, at the cost of 10 (docs/results/README.md, "Continuous actions and bins")."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
