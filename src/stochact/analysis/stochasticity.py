@@ -46,7 +46,9 @@ Method (every constant is a field of `AnalysisConfig`):
    neighbour test is undecided. Where the neighbours are confident the other way the answer is "cannot tell": a
    model that cannot tell two situations apart mixes their action distributions, and a mixture of independent (or
    deterministic) ones is dependent, so such a gain may be the model's confusion rather than the demonstrator's
-   joint. A gap at or below zero is no proof of independence (a brief fit may miss the dependence).
+   joint. That doubt needs neighbours that sometimes disagree: where they all but always took the same action
+   (agreement at least 1 - `disagreement_threshold`), they resolve the situation better than the brief model, and
+   their "no" stands. A gap at or below zero is no proof of independence (a brief fit may miss the dependence).
 8. Three answers: "yes", "no", and "cannot tell" where an interval straddles its threshold, with the number of
    episodes that would likely settle it (an interval narrows as one over the square root of the episodes).
 """
@@ -275,7 +277,9 @@ def analyze(
         gap = likelihood_gap(space.features, actions, space_for_heads, np.asarray(episode_index), config.likelihood)
     dependent = dims > 1 and bool(total_corr.dependent or any(p.mi.dependent for p in pairs))
     episodes = len(np.unique(episode_index)) if episode_index is not None else None
-    stochastic, independence, undecided = _answers(disagreement, interval, dependent, gap, dims, episodes, config)
+    stochastic, independence, undecided = _answers(
+        disagreement, interval, dependent, gap, dims, episodes, config, space.agreement
+    )
     report = StochasticityReport(
         samples=len(actions),
         action_dims=dims,
@@ -318,6 +322,8 @@ class _ChosenSpace:
     name: str
     features: np.ndarray
     candidates: list[FeatureSpace]
+    agreement: float = float("nan")
+    """Its neighbours' action agreement; not measured (NaN) where there was no other candidate to choose from."""
 
 
 def _feature_space(observations, joint: np.ndarray, episode_index, config: AnalysisConfig, rng) -> _ChosenSpace:
@@ -331,24 +337,28 @@ def _feature_space(observations, joint: np.ndarray, episode_index, config: Analy
         raise ValueError(f"need at least 2 samples to form neighbourhoods, got {n}")
     centres = np.sort(rng.choice(n, size=min(n, config.max_centres), replace=False))
     best = choose_space(candidates, joint, k, episode_index, centres)
-    return _ChosenSpace(best.name, best.features, candidates)
+    return _ChosenSpace(best.name, best.features, candidates, best.agreement)
 
 
 def _answers(
     disagreement: float, interval: tuple[float, float], dependent: bool, gap: LikelihoodGap | None, dims: int,
-    episodes: int | None, config: AnalysisConfig,
+    episodes: int | None, config: AnalysisConfig, agreement: float,
 ) -> tuple[Answer, IndependenceAnswer, str]:
-    """Both answers and, for a "cannot tell", why (module docstring, steps 6 to 8)."""
+    """Both answers and, for a "cannot tell", why (module docstring, steps 6 to 8). `agreement` is the chosen
+    neighbourhood's: how often a neighbour from another episode took the centre's action."""
     threshold, margin = config.disagreement_threshold, config.gap_margin
     joint_matters = gap is not None and gap.low > margin
+    # Neighbours that all but always took the centre's action resolve the situation better than the brief model
+    # does: its gain is then its own confusion, and their "one action per state" stands.
+    resolved = agreement >= 1 - threshold
     conflict = ("the joint head's held-out gain [{:.3f}, {:.3f}] nats is above {} where the neighbours, in the same "
                 "situation, find {}: the gain may come from situations the model does not tell apart")
     reasons = []
     if interval[0] > threshold:
         stochastic: Answer = "yes"
     elif interval[1] <= threshold:
-        stochastic = "cannot tell" if joint_matters else "no"
-        if joint_matters:
+        stochastic = "cannot tell" if joint_matters and not resolved else "no"
+        if stochastic == "cannot tell":
             reasons.append(conflict.format(gap.low, gap.high, margin, "one action per state"))
     elif joint_matters:
         stochastic = "yes"
@@ -365,7 +375,7 @@ def _answers(
     elif joint_matters and stochastic == "yes" and not dependent and interval[0] > threshold:
         independence = "cannot tell"
         reasons.append(conflict.format(gap.low, gap.high, margin, "no dependence"))
-    elif joint_matters:
+    elif joint_matters and stochastic == "yes":
         independence = "violated"
     elif stochastic == "yes":
         independence = "holds"
