@@ -23,7 +23,7 @@ import torch
 from gymnasium import spaces
 
 import stochact
-from stochact import checkpoint
+from stochact.training import checkpoint
 
 OBSERVATIONS = spaces.Box(-1.0, 1.0, (16,), np.float32)
 ACTIONS = spaces.MultiDiscrete([3, 3, 3, 2])

@@ -5,7 +5,7 @@ the same head predicting one (the committed reproduction's cells).
     python benchmarks/bench_chunking.py --tasks DriveStraight,LineFollow    # the car (LineFollow: also the time)
     python benchmarks/bench_chunking.py --methods flow --seeds 1 --chunk '{"chunk_size": 8, "temporal_ensemble": 0.01}'
 
-Every cell is a reproduction cell (`stochact.reproduce`: the same demonstrations, seeds, training budget and
+Every cell is a reproduction cell (`stochact.experiments.reproduce`: the same demonstrations, seeds, training budget and
 evaluation episodes) with the chunk options added to its policy options, so the one-step figures it prints beside
 each chunked one are the committed reproduction's (docs/results/results.json, and docs/results/beyond/ for the
 methods beyond the paper). Prints one JSON line per cell, then one per (task, method): chunked and one-step success
@@ -27,7 +27,7 @@ ONE_STEP = (RESULTS / "results.json", RESULTS / "beyond" / "results.json", RESUL
 
 
 def run_one(out: str, cell) -> dict:
-    from stochact.reproduce import ensure_dataset, run_cell
+    from stochact.experiments.reproduce import ensure_dataset, run_cell
 
     record = run_cell(Path(out), cell, ensure_dataset(Path(out), cell))
     return {"task": cell.task, "method": cell.method, "seed": cell.seed, "successes": record["successes"],
@@ -53,14 +53,14 @@ def main() -> None:
     parser.add_argument("--tasks", default="Reach,PushPen,PickPlace")
     parser.add_argument("--methods", default="independent,autoregressive,variational,flow")
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--chunk", default='{"chunk_size": 4}', help="JSON chunk options (stochact.chunking.ChunkConfig).")
+    parser.add_argument("--chunk", default='{"chunk_size": 4}', help="JSON chunk options (stochact.model.chunking.ChunkConfig).")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
 
     from peer_robomimic import pooled
-    from stochact.reproduce import ReproduceConfig, plan
+    from stochact.experiments.reproduce import ReproduceConfig, plan
 
     chunk = json.loads(args.chunk)
     config = ReproduceConfig(tasks=tuple(args.tasks.split(",")), methods=tuple(args.methods.split(",")), seeds=args.seeds, fidelity=False)

@@ -2,7 +2,7 @@
 
 Every case's demonstrator knows its action distribution, so the right answers are known:
 
-- our five tasks, with the reproduction's demonstration counts (`stochact.reproduce.TASKS`): every demonstrator
+- our five tasks, with the reproduction's demonstration counts (`stochact.experiments.reproduce.TASKS`): every demonstrator
   makes choices whose joint is not the product of its marginals (Reach's corner: down, right or over; PushPen's
   switch of tip with the fork closing; PickPlace's overshoot with the fingers; the car's matched motors), so the
   truth is "stochastic" and "violated". The arm tasks run from the 150 px camera image (with the end-effector
@@ -39,7 +39,7 @@ from stochact.data.collect import collect
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.hdf5 import load_demonstrations
 from stochact.data.random_joints import random_categorical_joint
-from stochact.reproduce import TASKS
+from stochact.experiments.reproduce import TASKS
 
 BLOB_IMAGE = 48
 """Side (px) of the images the blob rendering draws."""

@@ -58,7 +58,7 @@ def run_cell(
     torch.set_num_threads(1)
     import stochact
     from stochact.data.hdf5 import load_demonstrations
-    from stochact.evaluate import FidelityConfig, evaluate
+    from stochact.evaluation.evaluate import FidelityConfig, evaluate
 
     demos, info = load_demonstrations(dataset)
     allowed = stochact.policy_options(method)
@@ -102,7 +102,7 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
 
     from stochact.data.collect import collect
-    from stochact.evaluate import wilson_interval
+    from stochact.evaluation.evaluate import wilson_interval
 
     lines = []
 

@@ -41,7 +41,7 @@ def run_cell(dataset: str, method: str, seed: int, steps: int, episodes: int) ->
     from stochact.data.hdf5 import load_demonstrations
     from stochact.experts import make_expert
     from stochact.experts.fetch import read_state
-    from stochact.rollout import env_action
+    from stochact.evaluation.rollout import env_action
 
     demos, info = load_demonstrations(dataset)
     policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **WITHOUT_VELOCITIES)

@@ -33,7 +33,7 @@ from gymnasium import spaces
 from torch.nn import functional as F
 
 import stochact
-from stochact.encoders import ImageEncoder, random_shift
+from stochact.model.encoders import ImageEncoder, random_shift
 from bench_core import batch_of  # run from the repository root: python benchmarks/bench_image_pipeline.py
 
 

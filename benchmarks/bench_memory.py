@@ -6,7 +6,7 @@
     python benchmarks/bench_memory.py --part cost     # batch-1 latency and training samples/s for H = 1, 2, 4
 
 `cue` trains each head on `stochact.data.delayed_cue` (the answer depends on a cue shown `delay` steps before)
-and scores fresh episodes through `policy.actor`. `drive` runs reproduction cells (`stochact.reproduce`: the same
+and scores fresh episodes through `policy.actor`. `drive` runs reproduction cells (`stochact.experiments.reproduce`: the same
 10 demonstrations per seed, 5000 steps, 50 evaluation episodes) with each variant's options added, and puts each
 style's share of the successes beside its share of the demonstrations (the dataset's episode modes); a variant
 reproduces the styles when every share is within 0.10 of the demonstrations'. `cost` times the Reach-from-state
@@ -62,8 +62,8 @@ def cue(methods: list[str], seeds: int, delay: int, steps: int) -> list[dict]:
 
 def run_drive_cell(out: str, cell) -> dict:
     from stochact.data.hdf5 import load_demonstrations
-    from stochact.evaluate import demonstration_mode_counts
-    from stochact.reproduce import ensure_dataset, run_cell
+    from stochact.evaluation.evaluate import demonstration_mode_counts
+    from stochact.experiments.reproduce import ensure_dataset, run_cell
 
     dataset = ensure_dataset(Path(out), cell)
     record = run_cell(Path(out), cell, dataset)
@@ -94,8 +94,8 @@ def committed_one_step(methods: list[str], seeds: int) -> list[dict]:
 
 
 def drive(methods: list[str], seeds: int, workers: int, variants: list[str]) -> list[dict]:
-    from stochact.evaluate import wilson_interval
-    from stochact.reproduce import ReproduceConfig, plan
+    from stochact.evaluation.evaluate import wilson_interval
+    from stochact.experiments.reproduce import ReproduceConfig, plan
 
     config = ReproduceConfig(tasks=("DriveStraight",), methods=tuple(methods), seeds=seeds, fidelity=False)
     jobs = []

@@ -20,9 +20,9 @@ import torch
 
 import stochact
 from stochact.data.hdf5 import load_demonstrations
-from stochact.evaluate import evaluate
-from stochact.reproduce import ReproduceConfig, ensure_dataset, plan
-from stochact.validation import ValidationConfig
+from stochact.evaluation.evaluate import evaluate
+from stochact.experiments.reproduce import ReproduceConfig, ensure_dataset, plan
+from stochact.training.validation import ValidationConfig
 
 
 def main() -> None:

@@ -30,7 +30,7 @@ def score_cell(cell_dir: Path, episodes: int) -> dict:
     import torch
 
     import stochact
-    from stochact.evaluate import evaluate
+    from stochact.evaluation.evaluate import evaluate
 
     torch.set_num_threads(1)
     cell = json.loads((cell_dir / "cell.json").read_text())
@@ -54,7 +54,7 @@ def main() -> None:
     if not 1 <= args.episodes <= SEED_SPACING:
         raise SystemExit(f"--episodes must be in [1, {SEED_SPACING}] (the reset seeds per cell), got {args.episodes}")
 
-    from stochact.evaluate import wilson_interval
+    from stochact.evaluation.evaluate import wilson_interval
 
     methods = args.methods.split(",") if args.methods else None
     cells = [d for d in sorted((args.run / "cells" / args.task).glob("*/seed*"))

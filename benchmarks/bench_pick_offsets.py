@@ -37,7 +37,7 @@ def main() -> None:
 
     torch.set_num_threads(1)
     import stochact
-    from stochact.reproduce import Cell
+    from stochact.experiments.reproduce import Cell
 
     cells = sorted((args.run / "cells" / "PickPlace").glob("*/seed*"))
     if not cells:

@@ -29,7 +29,7 @@ def main() -> None:
     torch.set_num_threads(1)
     import stochact
     from stochact.data.hdf5 import load_demonstrations
-    from stochact.evaluate import evaluate
+    from stochact.evaluation.evaluate import evaluate
 
     cells = sorted((args.run / "cells" / args.task).glob("*/seed*"))
     if not cells:

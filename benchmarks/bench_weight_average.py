@@ -6,7 +6,7 @@ moving average.
 Each cell is a `stochact reproduce --arm-obs image` cell: the same demonstrations (read from, or collected into,
 DATA/data/ as the reproduction does), training seed, steps, policy options and held-out episode seeds. Averaging the
 weights leaves the training run as it is, so one run gives both policies, and the averaged one is the policy the
-reproduction's cell trains with `image_ema_decay` (`stochact.averaging`). One JSON line per cell, then one per
+reproduction's cell trains with `image_ema_decay` (`stochact.training.averaging`). One JSON line per cell, then one per
 (task, method) with the pooled success of both and their 95% Wilson intervals.
 """
 
@@ -28,10 +28,10 @@ def score_cell(data: Path, cell, decay: float) -> dict:
     import torch
 
     import stochact
-    from stochact.averaging import WeightAverage
+    from stochact.training.averaging import WeightAverage
     from stochact.data.hdf5 import load_demonstrations
-    from stochact.evaluate import evaluate
-    from stochact.reproduce import ensure_dataset
+    from stochact.evaluation.evaluate import evaluate
+    from stochact.experiments.reproduce import ensure_dataset
 
     torch.set_num_threads(1)
     demos, info = load_demonstrations(ensure_dataset(data, cell))
@@ -68,8 +68,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args()
 
-    from stochact.evaluate import wilson_interval
-    from stochact.reproduce import ReproduceConfig, plan
+    from stochact.evaluation.evaluate import wilson_interval
+    from stochact.experiments.reproduce import ReproduceConfig, plan
 
     config = ReproduceConfig(
         tasks=tuple(args.tasks.split(",")), methods=tuple(args.methods.split(",")), seeds=args.seeds,

@@ -8,8 +8,8 @@ Needs robomimic 0.3.0 (docs/peers.md: how to install it; this script installs no
 robomimic variant through robomimic's config (`config_factory("bc")`), dataset (`SequenceDataset` via
 `train_utils.load_data_for_training`, reading our HDF5 file as written) and training loop (`algo_factory` +
 `train_utils.run_epoch`, as robomimic's `scripts/train.py` does), with the gradient steps and batch size of our
-heads, then rolls the trained `RolloutPolicy` out with `stochact.evaluate` on the same episode seeds and the same
-success judgement as our heads. Our five tasks use the reproduction's demonstrations (`stochact.reproduce`: the
+heads, then rolls the trained `RolloutPolicy` out with `stochact.evaluation.evaluate` on the same episode seeds and the same
+success judgement as our heads. Our five tasks use the reproduction's demonstrations (`stochact.experiments.reproduce`: the
 same seeds, counts and collection); the Fetch tasks those of `benchmarks/bench_external.py`.
 
 robomimic's policies squash actions into [-1, 1] (tanh). A MultiDiscrete dimension with n categories is given to
@@ -148,7 +148,7 @@ def train_robomimic(variant: str, dataset: Path, obs_keys: list[str], action_spa
 
 
 class RobomimicPolicy:
-    """A robomimic RolloutPolicy as a stochact SamplingPolicy, so `stochact.evaluate` rolls it out in our tasks.
+    """A robomimic RolloutPolicy as a stochact SamplingPolicy, so `stochact.evaluation.evaluate` rolls it out in our tasks.
 
     robomimic samples from torch's global generator; `evaluate`'s generator is unused, and `reseed` seeds the
     global one before each evaluation instead.
@@ -222,7 +222,7 @@ def run_cell(cell: PeerCell, dataset: Path, work: Path) -> dict[str, Any]:
     from gymnasium import spaces
 
     from stochact.data.hdf5 import load_demonstrations
-    from stochact.evaluate import evaluate
+    from stochact.evaluation.evaluate import evaluate
 
     torch.set_num_threads(1)
     demos, info = load_demonstrations(dataset)
@@ -253,7 +253,7 @@ def run_cell(cell: PeerCell, dataset: Path, work: Path) -> dict[str, Any]:
 
 def our_cells(tasks: list[str], variants: list[str], seeds: int, episodes: int, out: Path) -> list[tuple[PeerCell, Path]]:
     """Cells on our tasks, with the reproduction's demonstrations (collected into OUT/data like `stochact reproduce`)."""
-    from stochact.reproduce import ReproduceConfig, ensure_dataset, plan
+    from stochact.experiments.reproduce import ReproduceConfig, ensure_dataset, plan
 
     config = ReproduceConfig(tasks=tuple(tasks), methods=("independent",), seeds=seeds, episodes=episodes, out=out)
     jobs = []
@@ -285,7 +285,7 @@ def fetch_cells(variants: list[str], seeds: int, episodes: int, out: Path) -> li
 
 
 def pooled(records: list[dict[str, Any]]) -> dict[str, Any]:
-    from stochact.evaluate import wilson_interval
+    from stochact.evaluation.evaluate import wilson_interval
 
     wins, total = sum(r["successes"] for r in records), sum(r["episodes"] for r in records)
     low, high = wilson_interval(wins, total)
@@ -374,7 +374,7 @@ def write_table(log: Path, path: Path) -> None:
     """docs/results/peers.md's table: our heads (results.json, fetch_external_velocities.jsonl) beside the robomimic cells in
     `log`; the Fetch datasets are read from `log`'s folder (OUT/data/), where `--tasks fetch` collected them."""
     import bench_external
-    from stochact.reproduce import TASKS
+    from stochact.experiments.reproduce import TASKS
 
     results = json.loads(OUR_RESULTS.read_text())
     records = [json.loads(line) for line in log.read_text().splitlines()]
@@ -424,7 +424,7 @@ def main() -> None:
     unknown = [v for v in variants if v not in CONFIGS]
     if unknown:
         raise SystemExit(f"unknown variant(s) {unknown}; known: {', '.join(CONFIGS)}")
-    from stochact.reproduce import TASKS
+    from stochact.experiments.reproduce import TASKS
 
     if args.tasks == "fetch":
         jobs = fetch_cells(variants, args.seeds, args.episodes, args.out)

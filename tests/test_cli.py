@@ -169,7 +169,7 @@ def test_a_missing_optional_dependency_names_its_extra(tmp_path, grid_run, monke
 
 
 def test_an_unknown_expert_option_stops_eval_before_any_rollout(tmp_path, monkeypatch):
-    import stochact.evaluate
+    import stochact.evaluation.evaluate
 
     data, run = tmp_path / "car.hdf5", tmp_path / "run"
     assert _run("collect", "stochact/DriveStraight-v0", "-n", 1, "--out", data, "--no-progress").exit_code == 0
@@ -178,7 +178,7 @@ def test_an_unknown_expert_option_stops_eval_before_any_rollout(tmp_path, monkey
     def no_rollouts(*args, **kwargs):
         raise AssertionError("rolled out before checking the demonstrator's options")
 
-    monkeypatch.setattr(stochact.evaluate, "_run_share", no_rollouts)
+    monkeypatch.setattr(stochact.evaluation.evaluate, "_run_share", no_rollouts)
     _assert_one_line_error(
         _run("eval", run, "-n", 1, "--num-envs", 1, "--expert-options", '{"NOPE": 1}'),
         "DriveStraightExpert has no setting 'NOPE'",

@@ -6,7 +6,7 @@ env's observations become LeRobot's `observation.state` / `observation.environme
 become `observation.images.<key>`. LeRobot's own pre-processor (normalisation), `select_action` (with its
 action queue: chunks are executed as LeRobot executes them) and post-processor run unchanged; this file only
 converts observations in and actions out. A discrete action dimension, which LeRobot's policies regress as a
-number, is rounded to the nearest category. Episodes, seeds and success are `stochact.evaluate.evaluate`'s:
+number, is rounded to the nearest category. Episodes, seeds and success are `stochact.evaluation.evaluate.evaluate`'s:
 episode i is reset with seed + i, one env at a time (LeRobot's action queue is shared by the batch).
 
 Run in the LeRobot venv (docs/peers.md); it prints one JSON line and writes it to --out when given:
@@ -32,8 +32,8 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 from stochact.data.lerobot import IMAGES_PREFIX, TASKS_FILE, read_info
-from stochact.evaluate import evaluate
-from stochact.spaces import space_from_json
+from stochact.evaluation.evaluate import evaluate
+from stochact.model.spaces import space_from_json
 
 
 class LeRobotPolicy:

@@ -12,9 +12,9 @@ __version__ = "0.1.0"
 from stochact import envs  # noqa: E402,F401  (registers the tasks)
 from stochact.data.demonstrations import Demonstrations  # noqa: E402
 from stochact.experts import Expert, make_expert  # noqa: E402
-from stochact.heads import HEADS, PAPER_METHODS  # noqa: E402
-from stochact.policy import Policy, load_policy, make_policy, policy_options  # noqa: E402
-from stochact.train import train  # noqa: E402
+from stochact.model.heads import HEADS, PAPER_METHODS  # noqa: E402
+from stochact.model.policy import Policy, load_policy, make_policy, policy_options  # noqa: E402
+from stochact.training.loop import train  # noqa: E402
 
 
 def methods() -> tuple[str, ...]:

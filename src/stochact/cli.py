@@ -33,12 +33,12 @@ import gymnasium
 import typer
 
 import stochact
-from stochact.checkpoint import BEST, BEST_FILE, DEFAULT_CHECKPOINT_EVERY, LAST
+from stochact.training.checkpoint import BEST, BEST_FILE, DEFAULT_CHECKPOINT_EVERY, LAST
 from stochact.envs.trust import module_of, trust_modules
 from stochact.extras import extra_for, install_hint
 from stochact.outputs import write_text
-from stochact.policy import CONFIG_FILE
-from stochact.validation import ValidationConfig
+from stochact.model.policy import CONFIG_FILE
+from stochact.training.validation import ValidationConfig
 
 app = typer.Typer(
     name="stochact",
@@ -177,7 +177,7 @@ def _check_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
     if overwrite or not out.is_dir():
         return
     if resume:
-        return  # `stochact.checkpoint.restore` says what is missing
+        return  # `stochact.training.checkpoint.restore` says what is missing
     if (out / TASK_FILE).is_file() and (out / CONFIG_FILE).is_file():
         return
     if (out / LAST).is_dir():
@@ -202,7 +202,7 @@ def collect(
     """Record the task's scripted demonstrator into a robomimic-layout HDF5 dataset."""
     with _one_line_errors("collect"):
         from stochact.data.collect import collect as run_collect
-        from stochact.success import SuccessConfig
+        from stochact.evaluation.success import SuccessConfig
 
         _check_seed(seed, episodes)
         kwargs = _json_object(env_kwargs, "--env-kwargs")
@@ -289,11 +289,11 @@ def train(
     Under torchrun (`torchrun --nproc_per_node=N -m stochact train ...`) the N processes share each batch of
     --batch-size samples and rank 0 writes the outputs (docs/scaling.md).
     """
-    from stochact import distributed
+    from stochact.training import distributed
 
     with _one_line_errors("train"), distributed.process_group():
         from stochact.data.streaming import StreamingConfig, load_training_data, parse_size
-        from stochact.evaluate import demonstration_mode_counts
+        from stochact.evaluation.evaluate import demonstration_mode_counts
 
         if method not in stochact.methods():
             raise ValueError(f"unknown method {method!r}; known methods: {', '.join(stochact.methods())}")
@@ -425,12 +425,12 @@ def eval_command(
 
     Under torchrun the processes share the episodes and rank 0 writes the report (docs/scaling.md).
     """
-    from stochact import distributed
+    from stochact.training import distributed
 
     with _one_line_errors("eval"), distributed.process_group():
         from stochact.data.formats import load_dataset
-        from stochact.evaluate import FidelityConfig, evaluate
-        from stochact.success import SuccessConfig
+        from stochact.evaluation.evaluate import FidelityConfig, evaluate
+        from stochact.evaluation.success import SuccessConfig
 
         _check_seed(seed, episodes + 2)  # the fidelity and video passes seed their generators with seed + 1, + 2
         success = SuccessConfig(success_key, success_reward)
@@ -569,7 +569,7 @@ def _control_rate(info) -> float:
 
 # Commands that live in other modules, each exposing `register(app)`: teleoperation and the car link
 # and the paper reproduction. A module not present in this install is skipped.
-PLUGINS = ("stochact.link.cli", "stochact.reproduce", "stochact.robots.cli")
+PLUGINS = ("stochact.link.cli", "stochact.experiments.reproduce", "stochact.robots.cli")
 
 
 def _register_plugins() -> None:

@@ -21,7 +21,7 @@ from stochact.data.streaming import (
     load_training_data,
     parse_size,
 )
-from stochact.validation import ValidationConfig
+from stochact.training.validation import ValidationConfig
 
 IMAGE = spaces.Box(0, 255, (6, 6, 3), np.uint8)
 VECTOR = spaces.Box(-5.0, 5.0, (3,), np.float32)

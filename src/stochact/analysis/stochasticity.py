@@ -72,7 +72,7 @@ from stochact.analysis.likelihood_gap import LikelihoodGap, LikelihoodGapConfig,
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.hdf5 import infer_action_space
 from stochact.outputs import save_figure, write_text
-from stochact.spaces import ActionSpec
+from stochact.model.spaces import ActionSpec
 
 
 @dataclass(frozen=True)

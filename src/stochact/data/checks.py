@@ -23,7 +23,7 @@ import h5py
 import numpy as np
 from gymnasium import spaces
 
-from stochact.spaces import preview
+from stochact.model.spaces import preview
 
 MEMORY_FRACTION = 0.5
 """Default memory budget as a fraction of the memory free when reading starts: loading reads every episode and

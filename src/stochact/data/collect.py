@@ -16,8 +16,8 @@ import stochact
 from stochact.data.hdf5 import DemoWriter
 from stochact.envs.trust import make_env, module_of
 from stochact.experts.base import Expert
-from stochact.spaces import ActionSpec
-from stochact.success import JudgeSuccess, SuccessConfig, judgement_in
+from stochact.model.spaces import ActionSpec
+from stochact.evaluation.success import JudgeSuccess, SuccessConfig, judgement_in
 
 _EXPERT_STREAM = 0x5EED_E4
 """Mixed into each episode seed for the demonstrator's generator, so it never shares the env's stream."""

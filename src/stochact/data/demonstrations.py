@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stochact.spaces import Observation
+from stochact.model.spaces import Observation
 
 
 class Demonstrations:

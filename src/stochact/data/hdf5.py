@@ -47,7 +47,7 @@ from stochact.data.checks import (
 from stochact.data.demonstrations import Demonstrations
 from stochact.envs.trust import UnknownEnvError, make_env
 from stochact.outputs import move_into_place, temporary_beside
-from stochact.spaces import ActionSpec, preview, space_from_json, space_to_json
+from stochact.model.spaces import ActionSpec, preview, space_from_json, space_to_json
 
 GYM_ENV_TYPE = 2
 """robomimic's EnvType.GYM_TYPE: the env is built with `gymnasium.make(env_name, **env_kwargs)`."""

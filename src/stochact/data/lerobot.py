@@ -46,7 +46,7 @@ from stochact.data.checks import (
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.hdf5 import ARRAY_OBS_KEY, DatasetInfo, EpisodeInfo, _cast_actions, _compact, _resolve_spaces
 from stochact.data.video import Mp4Writer, VideoConfig, _shrunk_size, decode_mp4, frames_at
-from stochact.spaces import preview, space_to_json
+from stochact.model.spaces import preview, space_to_json
 
 CODEBASE_VERSION = "v3.0"
 INFO_PATH = "meta/info.json"

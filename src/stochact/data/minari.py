@@ -31,7 +31,7 @@ from stochact.data.checks import (
 )
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.hdf5 import DatasetInfo, EpisodeInfo, GYM_ENV_TYPE, _cast_actions
-from stochact.spaces import MAX_SPACE_SIZE, preview
+from stochact.model.spaces import MAX_SPACE_SIZE, preview
 
 METADATA_FILE = "metadata.json"
 HDF5_FILE = "main_data.hdf5"

@@ -30,7 +30,7 @@ from stochact.data.checks import check_hdf5_links, default_memory_budget, parse_
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.formats import dataset_format, load_dataset
 from stochact.data.hdf5 import DatasetInfo, _open_hdf5, is_image, load_demonstrations, read_dataset
-from stochact.spaces import ActionSpec, Observation, ObservationSpec
+from stochact.model.spaces import ActionSpec, Observation, ObservationSpec
 
 __all__ = ["StreamingConfig", "StreamingDemonstrations", "default_memory_budget", "load_training_data", "parse_size"]
 

@@ -10,7 +10,7 @@ from gymnasium import spaces
 
 from stochact.link import LinkError
 from stochact.link.remote_env import RemoteCarEnv
-from stochact.rollout import make_actor
+from stochact.evaluation.rollout import make_actor
 
 
 @dataclasses.dataclass

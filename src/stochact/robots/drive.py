@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from stochact.robots.env import ArmDriverEnv, make_arm_env
-from stochact.rollout import make_actor
+from stochact.evaluation.rollout import make_actor
 
 
 @dataclasses.dataclass

@@ -1,0 +1,1 @@
+"""The paper's experiments end to end: the reproduction grid and its report."""

@@ -1,0 +1,171 @@
+"""How continuous action dimensions reach a head: as values, or as bins (the tokenisation of RT-1, RT-2, OpenVLA).
+
+Demonstrations from keyboards, buttons and scripted controllers put a continuous dimension on a few values (0,
++-0.3, +-1); smooth teleoperation spreads it out. A Gaussian mixture per dimension handles neither well: its
+components collapse onto the atoms or smear one broad component over the range. Binning turns each continuous
+dimension into a categorical one, so every likelihood head models it with the machinery it already has for
+categorical dimensions, and a dimension that takes at most `num_bins` distinct values is represented exactly (one bin
+per value). An optional within-bin offset (Behavior Transformers) keeps the value's residual as a continuous
+dimension generated right after its bin.
+
+`ActionBins` sits between the action space's model layout (`stochact.model.spaces.ActionSpec`) and the head: it owns the
+bin edges (fitted to the demonstrations, stored as buffers, so checkpoints carry them) and gives the head its own
+`ActionSpec`, in which each binned dimension is a `Discrete(num_bins)` (followed by its offset when enabled).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from stochact.model.spaces import ActionSpec
+
+
+@dataclass
+class ActionConfig:
+    """How the policy presents continuous action dimensions to its head."""
+
+    continuous: Literal["auto", "bins", "values"] = "auto"
+    """"bins": a categorical over `num_bins` bins per continuous dimension; "values": the value itself, which the
+    likelihood heads model with a Gaussian mixture (the paper's GMM baseline); "auto": bins for the heads that model
+    a likelihood over categories (independent, autoregressive, variational, joint), values for the others
+    (deterministic regression, GANs, diffusion, flow). Measured on third-party data and random joints:
+    docs/results/README.md, "Continuous actions and bins"."""
+    num_bins: int = 32
+    """Bins per continuous dimension. A dimension with at most this many distinct values in the demonstrations gets
+    one bin per value, and decodes to exactly those values."""
+    bin_edges: Literal["quantile", "uniform"] = "quantile"
+    """"quantile": equal-mass bins from the demonstrations (fine where the data is dense); "uniform": equal-width bins
+    over the action space's bounds (RT-1), or over the data's range for a dimension with an infinite bound."""
+    bin_offsets: bool = False
+    """Also model the value's offset from its bin's representative (in bin widths) as a continuous dimension, so
+    decoded actions are not quantised."""
+
+    def __post_init__(self) -> None:
+        if self.continuous not in ("auto", "bins", "values"):
+            raise ValueError(f"continuous must be 'auto', 'bins' or 'values', got {self.continuous!r}")
+        if self.bin_edges not in ("quantile", "uniform"):
+            raise ValueError(f"bin_edges must be 'quantile' or 'uniform', got {self.bin_edges!r}")
+        if not 2 <= self.num_bins <= 1024:
+            raise ValueError(f"num_bins must be in [2, 1024], got {self.num_bins}")
+
+
+class ActionBins(nn.Module):
+    """Model-layout actions (B, D) <-> the head's layout (B, D'), continuous dimensions binned where configured.
+
+    Bin k of a binned dimension spans [edges[k], edges[k + 1]] and decodes to `values[k]`, the median of the
+    demonstrations that fell in it. Until fitted, edges are uniform over the space's bounds.
+    """
+
+    def __init__(self, spec: ActionSpec, config: ActionConfig, use_bins: bool):
+        super().__init__()
+        self.spec = spec
+        self.config = config
+        self.binned = [i for i, d in enumerate(spec.dims) if d.kind == "continuous"] if use_bins else []
+        self.num_bins = config.num_bins
+        parts: list[spaces.Space] = []
+        self.head_index: list[int] = []  # the head-layout column of each model-layout dimension
+        for i, dim in enumerate(spec.dims):
+            self.head_index.append(len(parts))
+            if i in self.binned:
+                parts.append(spaces.Discrete(self.num_bins))
+                if config.bin_offsets:
+                    parts.append(spaces.Box(-np.inf, np.inf, (1,), np.float32))
+            else:
+                parts.append(dim.space())
+        binned_columns = [self.head_index[i] for i in self.binned]
+        self.head_spec = spec if not self.binned else ActionSpec(spaces.Tuple(parts), binned_columns)
+        edges = np.zeros((len(self.binned), self.num_bins + 1), dtype=np.float32)
+        for row, i in enumerate(self.binned):
+            low, high = spec.dims[i].low, spec.dims[i].high
+            edges[row] = np.linspace(low, high, self.num_bins + 1) if np.isfinite([low, high]).all() else np.nan
+        self.register_buffer("edges", torch.as_tensor(edges))
+        self.register_buffer("values", torch.as_tensor((edges[:, 1:] + edges[:, :-1]) / 2))
+        self.exact: bool | None = None
+        """After `fit`: whether every binned dimension got one bin per demonstrated value (keyboard, buttons,
+        scripted controllers), so that the head's actions are categories in all but name; None before."""
+
+    @property
+    def active(self) -> bool:
+        return bool(self.binned)
+
+    def fit(self, actions: torch.Tensor) -> None:
+        """Bin edges and representatives from the demonstrations' model-layout actions (N, D)."""
+        self.exact = bool(self.binned)
+        for row, i in enumerate(self.binned):
+            column = actions[:, i].double().cpu().numpy()
+            edges, values, exact = _fit_dimension(column, self.num_bins, self.config.bin_edges, self.spec.dims[i])
+            self.exact &= exact
+            self.edges[row] = torch.as_tensor(edges, dtype=self.edges.dtype)
+            self.values[row] = torch.as_tensor(values, dtype=self.values.dtype)
+
+    def _check_fitted(self) -> None:
+        if self.binned and torch.isnan(self.edges).any():
+            row = int(torch.isnan(self.edges).any(dim=1).nonzero()[0])
+            raise ValueError(
+                f"action dimension {self.binned[row]} has an infinite bound, so its bins need data: "
+                "train the policy (or call fit_normalization) on demonstrations first"
+            )
+
+    def encode(self, actions: torch.Tensor) -> torch.Tensor:
+        """(B, D) model layout -> (B, D') head layout: bin indices (and offsets) for binned dimensions."""
+        if not self.binned:
+            return actions
+        self._check_fitted()
+        columns = list(actions.unbind(1))
+        for row, i in enumerate(self.binned):
+            value = actions[:, i].contiguous()
+            inner = self.edges[row, 1:-1].contiguous()
+            index = torch.searchsorted(inner, value, side="left").clamp_(0, self.num_bins - 1)
+            columns[i] = index.to(actions.dtype)
+            if self.config.bin_offsets:
+                columns[i] = torch.stack([columns[i], (value - self.values[row, index]) / self._width(row, index)], 1)
+        return torch.cat([c if c.dim() == 2 else c.unsqueeze(1) for c in columns], dim=1)
+
+    def decode(self, head_actions: torch.Tensor) -> torch.Tensor:
+        """(B, D') head layout -> (B, D) model layout: each bin's representative (plus its offset), within the bin."""
+        if not self.binned:
+            return head_actions
+        self._check_fitted()
+        columns = [head_actions[:, j] for j in self.head_index]
+        for row, i in enumerate(self.binned):
+            index = head_actions[:, self.head_index[i]].long().clamp(0, self.num_bins - 1)
+            value = self.values[row, index]
+            if self.config.bin_offsets:
+                offset = head_actions[:, self.head_index[i] + 1]
+                value = torch.minimum(torch.maximum(value + offset * self._width(row, index), self.edges[row, index]),
+                                      self.edges[row, index + 1])
+            columns[i] = value
+        return torch.stack(columns, dim=1)
+
+    def _width(self, row: int, index: torch.Tensor) -> torch.Tensor:
+        return (self.edges[row, index + 1] - self.edges[row, index]).clamp_min(1e-6)
+
+
+def _fit_dimension(column: np.ndarray, num_bins: int, method: str, dim) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(edges (num_bins + 1,), representatives (num_bins,), whether each value has a bin of its own) for one
+    dimension's demonstrated values."""
+    distinct = np.unique(column)
+    if len(distinct) <= num_bins:
+        # One bin per value, split at the midpoints; unused bins are empty, at the top (never decoded in practice:
+        # they see no training targets).
+        edges = np.concatenate([[distinct[0]], (distinct[1:] + distinct[:-1]) / 2, [distinct[-1]]])
+        edges = np.concatenate([edges, np.full(num_bins + 1 - len(edges), distinct[-1])])
+        values = np.concatenate([distinct, np.full(num_bins - len(distinct), distinct[-1])])
+        return edges, values, True
+    if method == "uniform" and np.isfinite([dim.low, dim.high]).all():
+        edges = np.linspace(dim.low, dim.high, num_bins + 1)
+    elif method == "uniform":
+        edges = np.linspace(column.min(), column.max(), num_bins + 1)
+    else:
+        edges = np.quantile(column, np.linspace(0.0, 1.0, num_bins + 1))
+    index = np.clip(np.searchsorted(edges[1:-1], column, side="left"), 0, num_bins - 1)
+    values = (edges[1:] + edges[:-1]) / 2
+    for k in np.unique(index):
+        values[k] = np.median(column[index == k])
+    return edges, values, False
