@@ -24,6 +24,7 @@ from gymnasium import spaces
 
 import stochact
 from stochact.training import checkpoint
+from stochact.training.loop import make_optimizers
 
 OBSERVATIONS = spaces.Box(-1.0, 1.0, (16,), np.float32)
 ACTIONS = spaces.MultiDiscrete([3, 3, 3, 2])
@@ -39,7 +40,7 @@ def _timed_training(method: str, demos: stochact.Demonstrations, steps: int, run
 
 def _save_seconds(method: str, run_dir: Path, repeats: int = 10) -> float:
     policy = stochact.make_policy(method, OBSERVATIONS, ACTIONS)
-    optimizers = policy.head.configure_optimizers(policy, 1e-3)
+    optimizers = make_optimizers(policy, 1e-3)
     batches = torch.Generator().manual_seed(0)
     history = [{"step": s, "loss": 1.0} for s in range(0, 5000, 50)]  # a long run's log travels in each checkpoint
     times = []

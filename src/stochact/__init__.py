@@ -7,13 +7,14 @@
 Importing the package registers the benchmark tasks with Gymnasium (`stochact/Reach-v0`, ...).
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from stochact import envs  # noqa: E402,F401  (registers the tasks)
 from stochact.data.demonstrations import Demonstrations  # noqa: E402
 from stochact.experts import Expert, make_expert  # noqa: E402
 from stochact.model.heads import HEADS, PAPER_METHODS  # noqa: E402
-from stochact.model.policy import Policy, load_policy, make_policy, policy_options  # noqa: E402
+from stochact.model.config import PolicyConfig, policy_options  # noqa: E402
+from stochact.model.policy import Policy, load_policy, make_policy  # noqa: E402
 from stochact.training.loop import train  # noqa: E402
 
 
@@ -27,6 +28,7 @@ __all__ = [
     "Expert",
     "PAPER_METHODS",
     "Policy",
+    "PolicyConfig",
     "__version__",
     "load_policy",
     "make_expert",

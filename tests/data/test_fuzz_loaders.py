@@ -174,9 +174,9 @@ def _non_finite_weights(directory: Path, rng: np.random.Generator) -> str:
 def _config_damage(config: dict, rng: np.random.Generator) -> tuple[str, str]:
     """policy.json with one value retyped, removed or made absurd."""
     special = [
-        ("head_config", "hidden_sizes"), [100000, 100000],
-        ("head_config", "hidden_sizes"), [65536] * 8,
-        ("encoder_config", "trunk_sizes"), [1] * 5000,
+        ("policy", "head", "hidden_sizes"), [100000, 100000],
+        ("policy", "head", "hidden_sizes"), [65536] * 8,
+        ("policy", "encoder", "trunk_sizes"), [1] * 5000,
         ("action_space",), {"type": "Discrete", "n": 10**12},
         ("action_space",), {"type": "MultiDiscrete", "nvec": [2**24] * 4},
         ("observation_space",), {"type": "Box", "low": 0, "high": 1, "shape": [10**9], "dtype": "float32"},
@@ -184,7 +184,8 @@ def _config_damage(config: dict, rng: np.random.Generator) -> tuple[str, str]:
         ("observation_space", "low"), [0.0],
         ("observation_space", "high"), [-5.0, -5.0, -5.0],
         ("format",), "stochact-policy/0",
-        ("method",), "pixelcnn",
+        ("format",), "stochact-policy/1",
+        ("policy", "method"), "pixelcnn",
     ]
     if rng.random() < 0.25:
         index = 2 * int(rng.integers(len(special) // 2))

@@ -88,8 +88,8 @@ def test_chunked_policy_trains_saves_loads_and_samples(method, action_space, tmp
     history = stochact.train(policy, demos, steps=3, batch_size=8, progress=False, episode_index=EPISODES)
     assert np.isfinite(history[-1]["loss"])
     loaded = stochact.load_policy(policy.save(tmp_path / "ckpt"))
-    assert json.loads((tmp_path / "ckpt" / "policy.json").read_text())["chunk_config"]["chunk_size"] == 3
-    assert loaded.chunk_config == policy.chunk_config
+    assert json.loads((tmp_path / "ckpt" / "policy.json").read_text())["policy"]["chunking"]["chunk_size"] == 3
+    assert loaded.config.chunking == policy.config.chunking
     obs = demos.observations[:4]
     chunks = loaded.sample_chunk(obs, generator=torch.Generator().manual_seed(1))
     np.testing.assert_array_equal(chunks, policy.sample_chunk(obs, generator=torch.Generator().manual_seed(1)))
@@ -110,9 +110,10 @@ def test_chunked_policy_trains_saves_loads_and_samples(method, action_space, tmp
 def test_a_checkpoint_whose_chunk_config_lies_is_refused(tmp_path):
     path = stochact.make_policy("independent", OBS, DISCRETE, chunk_size=3, **SMALL).save(tmp_path / "ckpt")
     config = json.loads((path / "policy.json").read_text())
-    for chunk_size, message in (("3", "chunk option chunk_size must be"), (0, "chunk_size must be in"),
+    for chunk_size, message in (("3", "chunking option chunk_size must be"), (0, "chunk_size must be in"),
                                 (2, "do not match the independent architecture")):
-        (path / "policy.json").write_text(json.dumps({**config, "chunk_config": {"chunk_size": chunk_size}}))
+        policy = {**config["policy"], "chunking": {"chunk_size": chunk_size}}
+        (path / "policy.json").write_text(json.dumps({**config, "policy": policy}))
         with pytest.raises(ValueError, match=message):
             stochact.load_policy(path)
 
@@ -258,7 +259,7 @@ def test_cli_trains_and_evaluates_a_chunked_policy(tmp_path):
     result = invoke("train", data, "--method", "autoregressive", "--steps", 10, "--out", run, "--no-progress",
                     "--policy-kwargs", '{"chunk_size": 4, "execute_steps": 2, "hidden_sizes": [16]}')
     assert result.exit_code == 0, result.output
-    assert stochact.load_policy(run).chunk_config == ChunkConfig(chunk_size=4, execute_steps=2)
+    assert stochact.load_policy(run).config.chunking == ChunkConfig(chunk_size=4, execute_steps=2)
     assert json.loads((run / "task.json").read_text())["policy_kwargs"]["chunk_size"] == 4
     result = invoke("eval", run, "--episodes", 2, "--num-envs", 1, "--no-progress", "--no-fidelity")
     assert result.exit_code == 0, result.output

@@ -207,16 +207,7 @@ def test_an_image_policy_round_trips_through_a_checkpoint(cnn, pooling, tmp_path
     policy = stochact.make_policy("autoregressive", ARM_IMAGE, ARM_ACTIONS, cnn=cnn, image_pooling=pooling, random_shift=4, **SMALL)
     stochact.train(policy, image_demos(), steps=3, batch_size=8, progress=False)
     loaded = stochact.load_policy(policy.save(tmp_path / "ckpt"))
-    assert (loaded.encoder_config.cnn, loaded.encoder_config.image_pooling) == (cnn, pooling)
+    assert (loaded.config.encoder.cnn, loaded.config.encoder.image_pooling) == (cnn, pooling)
     obs = image_demos(4, seed=1).observations
     actions = np.zeros((4, 4), dtype=np.int64)
     np.testing.assert_allclose(policy.log_prob(obs, actions), loaded.log_prob(obs, actions), rtol=1e-6)
-
-
-def test_a_checkpoint_that_names_no_cnn_loads_the_stride2_cnn(tmp_path):
-    policy = stochact.make_policy("independent", ARM_IMAGE, ARM_ACTIONS, cnn="stride2", **SMALL)
-    directory = policy.save(tmp_path / "ckpt")
-    config = json.loads((directory / "policy.json").read_text())
-    del config["encoder_config"]["cnn"]
-    (directory / "policy.json").write_text(json.dumps(config))
-    assert stochact.load_policy(directory).encoder_config.cnn == "stride2"

@@ -1,5 +1,6 @@
 """Checkpoints and bad input: every failure is a clear error, never a silent wrong answer."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -22,8 +23,8 @@ def saved(tmp_path):
 def test_checkpoint_is_safetensors_plus_json(saved):
     _, path = saved
     config = json.loads((path / "policy.json").read_text())
-    assert config["method"] == "autoregressive" and config["stochact_version"] == stochact.__version__
-    assert config["head_config"]["hidden_sizes"] == [16]
+    assert config["policy"]["method"] == "autoregressive" and config["stochact_version"] == stochact.__version__
+    assert config["policy"]["head"]["hidden_sizes"] == [16]
     assert (path / "model.safetensors").read_bytes()[8:9] == b"{"  # safetensors header, not a pickle
     assert sorted(p.name for p in path.iterdir()) == ["model.safetensors", "policy.json"]
 
@@ -39,7 +40,7 @@ def test_truncated_weights_are_reported(saved):
 def test_unknown_method_is_reported(saved):
     _, path = saved
     config = json.loads((path / "policy.json").read_text())
-    config["method"] = "pixelcnn"
+    config["policy"]["method"] = "pixelcnn"
     (path / "policy.json").write_text(json.dumps(config))
     with pytest.raises(ValueError, match="unknown method 'pixelcnn'"):
         stochact.load_policy(path)
@@ -117,11 +118,30 @@ def test_an_absurd_config_is_refused_before_anything_is_allocated(saved):
     _, path = saved
     config = json.loads((path / "policy.json").read_text())
     for hidden, match in (([100000, 100000], "hidden_sizes must be"), ([65536] * 8, "parameters, more than")):
-        config["head_config"]["hidden_sizes"] = hidden
+        config["policy"]["head"]["hidden_sizes"] = hidden
         (path / "policy.json").write_text(json.dumps(config))
         with pytest.raises(ValueError, match=match) as caught:
             stochact.load_policy(path)
         assert "\n" not in str(caught.value)
+
+
+def test_a_checkpoint_of_the_earlier_format_is_refused_in_one_line_naming_the_version_that_reads_it(saved):
+    _, path = saved
+    config = json.loads((path / "policy.json").read_text())
+    config["format"] = "stochact-policy/1"
+    (path / "policy.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=r"stochact-policy/1 checkpoint.*retrain it with `stochact train`.*stochact 0\.1\.0"):
+        stochact.load_policy(path)
+
+
+def test_an_option_name_owned_by_two_configs_is_refused(monkeypatch):
+    from stochact.model import config
+    from stochact.model.chunking import ChunkConfig
+
+    shared = dataclasses.make_dataclass("SharedChunkConfig", [("hidden_sizes", tuple, (8,))], bases=(ChunkConfig,))
+    monkeypatch.setattr(config, "ChunkConfig", shared)
+    with pytest.raises(TypeError, match="'hidden_sizes' is a field of both the chunking and the head config"):
+        stochact.make_policy("autoregressive", OBS, ACT, hidden_sizes=(16,))
 
 
 def test_a_header_that_lies_about_a_shape_and_non_finite_weights_are_named(saved):

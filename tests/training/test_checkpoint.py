@@ -8,6 +8,7 @@ from gymnasium import spaces
 
 import stochact
 from stochact.training import checkpoint
+from stochact.training.loop import make_optimizers
 
 SMALL = {"hidden_sizes": (8,), "trunk_sizes": (8,), "feature_dim": 4}
 
@@ -15,7 +16,7 @@ SMALL = {"hidden_sizes": (8,), "trunk_sizes": (8,), "feature_dim": 4}
 @pytest.fixture
 def parts():
     policy = stochact.make_policy("gan", spaces.Box(-1, 1, (3,)), spaces.MultiDiscrete([3, 2]), **SMALL)
-    return policy, policy.head.configure_optimizers(policy, 1e-3), torch.Generator().manual_seed(0)
+    return policy, make_optimizers(policy, 1e-3), torch.Generator().manual_seed(0)
 
 
 def _save(run_dir, parts, step):
@@ -65,7 +66,7 @@ def test_optimiser_and_rng_state_survive_the_round_trip(parts, tmp_path):
     expected = torch.rand(3), torch.rand(3, generator=batches)
 
     fresh = stochact.make_policy("gan", policy.observation_space, policy.action_space, seed=1, **SMALL)
-    fresh_parts = fresh, fresh.head.configure_optimizers(fresh, 1e-3), torch.Generator()
+    fresh_parts = fresh, make_optimizers(fresh, 1e-3), torch.Generator()
     checkpoint.restore(tmp_path, *fresh_parts, {"run": 1}, steps=10)
     assert torch.equal(torch.rand(3), expected[0]) and torch.equal(torch.rand(3, generator=fresh_parts[2]), expected[1])
     for name, tensor in policy.state_dict().items():

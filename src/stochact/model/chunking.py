@@ -109,7 +109,7 @@ class ChunkActor:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.policy = policy
-        self.config = policy.chunk_config
+        self.config = policy.config.chunking
         self.num_envs = num_envs
         self._categorical = policy.action_spec.categorical_mask
         self._chunks: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(num_envs)]  # per slot: (age, (H, D))

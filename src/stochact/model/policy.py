@@ -1,7 +1,7 @@
 """A policy = a shared observation encoder + one action head, with the normalisation learned from demonstrations.
 
-Checkpoints are a folder with `model.safetensors` (weights and normalisation buffers) and `policy.json` (method,
-configs, spaces, package version): enough to rebuild the model without unpickling anything.
+Checkpoints are a folder with `model.safetensors` (weights and normalisation buffers) and `policy.json` (the
+`PolicyConfig`, the spaces, the package version): enough to rebuild the model without unpickling anything.
 """
 
 from __future__ import annotations
@@ -9,10 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import math
 import os
-import types
-import typing
 from pathlib import Path
 from typing import Any
 
@@ -22,22 +19,23 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from stochact.model.action_bins import ActionBins, ActionConfig
-from stochact.model.chunking import ChunkActor, ChunkConfig
-from stochact.model.encoders import EncoderConfig, ObservationEncoder, check_statistics
-from stochact.model.heads import HEADS, HeadConfig, head_class
-from stochact.outputs import atomic_path, write_text
+from stochact.model.action_bins import ActionBins
+from stochact.model.chunking import ChunkActor
+from stochact.model.config import PolicyConfig, from_json, policy_config, to_json
+from stochact.model.encoders import ObservationEncoder, check_statistics
+from stochact.model.heads import head_class
 from stochact.model.spaces import ActionSpec, Observation, ObservationSpec, preview, space_from_json, space_to_json
+from stochact.outputs import atomic_path, write_text
 
-CHECKPOINT_FORMAT = "stochact-policy/1"
+CHECKPOINT_FORMAT = "stochact-policy/2"
+"""The checkpoint format this version writes and reads; a file in another format is refused, not upgraded."""
+FIRST_VERSION_READING = {"stochact-policy/1": "0.1.0"}
+"""The stochact version that reads each earlier format, for the refusal's message."""
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "policy.json"
+CONFIG_KEYS = {"format", "stochact_version", "policy", "observation_space", "action_space"}
 MAX_ELEMENTS = 2**28
 """Most numbers (parameters and buffers) a checkpoint may hold: 1 GiB of float32, far above any stochact model."""
-MAX_WIDTH = 2**16
-"""Largest integer (layer width, count, step number) a checkpoint's configs may hold."""
-MAX_LAYERS = 1024
-"""Longest list (layer sizes, an order) a checkpoint's configs may hold."""
 MAX_CONFIG_BYTES = 2**26
 """Largest policy.json read; an image space's bounds make it a few MB at most."""
 
@@ -52,34 +50,19 @@ class Policy(nn.Module):
     steps; `actor` keeps each env slot's window (`stochact.model.history`).
     """
 
-    def __init__(
-        self,
-        method: str,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        encoder_config: EncoderConfig | None = None,
-        head_config: HeadConfig | None = None,
-        action_config: ActionConfig | None = None,
-        chunk_config: ChunkConfig | None = None,
-    ):
+    def __init__(self, config: PolicyConfig, observation_space: spaces.Space, action_space: spaces.Space):
         super().__init__()
-        head_type = head_class(method)
-        self.method = method
+        head_type = head_class(config.method)
+        self.config = config
         self.observation_space = observation_space
         self.action_space = action_space
         self.obs_spec = ObservationSpec(observation_space)
         self.action_spec = ActionSpec(action_space)
-        self.encoder_config = encoder_config or EncoderConfig()
-        self.head_config = head_config or head_type.config_class()
-        if not isinstance(self.head_config, head_type.config_class):
-            raise ValueError(f"method {method!r} needs a {head_type.config_class.__name__}, got {type(self.head_config).__name__}")
-        self.action_config = action_config or ActionConfig()
-        self.chunk_config = chunk_config or ChunkConfig()
-        use_bins = self.action_config.continuous == "bins" or (self.action_config.continuous == "auto" and head_type.takes_bins)
-        self.action_bins = ActionBins(self.action_spec, self.action_config, use_bins)
+        use_bins = config.action.continuous == "bins" or (config.action.continuous == "auto" and head_type.takes_bins)
+        self.action_bins = ActionBins(self.action_spec, config.action, use_bins)
         head_spec = self.action_bins.head_spec.repeated(self.chunk_size)
-        self.encoder = ObservationEncoder(self.obs_spec, self.encoder_config)
-        self.head = head_type(self.encoder.feature_dim, head_spec, self.head_config)
+        self.encoder = ObservationEncoder(self.obs_spec, config.encoder)
+        self.head = head_type(self.encoder.feature_dim, head_spec, config.head)
         # Continuous head dimensions are standardised with the demonstrations' statistics; categorical ones pass.
         self.register_buffer("action_mean", torch.zeros(len(head_spec)))
         self.register_buffer("action_std", torch.ones(len(head_spec)))
@@ -91,12 +74,16 @@ class Policy(nn.Module):
         return self.action_mean.device
 
     @property
+    def method(self) -> str:
+        return self.config.method
+
+    @property
     def chunk_size(self) -> int:
-        return self.chunk_config.chunk_size
+        return self.config.chunking.chunk_size
 
     @property
     def n_obs_steps(self) -> int:
-        return self.encoder_config.n_obs_steps
+        return self.config.encoder.n_obs_steps
 
     def observation_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]:
         """Validate a numpy batch and move it to the policy's device (images stay uint8).
@@ -173,7 +160,7 @@ class Policy(nn.Module):
         if not self.fitted:
             if self.action_bins.active:
                 self.head.adapt_to_bins(bool(self.action_bins.exact))
-                self.head_config = self.head.config
+                self.config = dataclasses.replace(self.config, head=self.head.config)
             with torch.no_grad():
                 self.head.initialize_from_data((head_actions - self.action_mean) / self.action_std)
             self.fitted.fill_(True)
@@ -269,11 +256,7 @@ class Policy(nn.Module):
         return {
             "format": CHECKPOINT_FORMAT,
             "stochact_version": __version__,
-            "method": self.method,
-            "encoder_config": dataclasses.asdict(self.encoder_config),
-            "head_config": dataclasses.asdict(self.head_config),
-            "action_config": dataclasses.asdict(self.action_config),
-            "chunk_config": dataclasses.asdict(self.chunk_config),
+            "policy": to_json(self.config),
             "observation_space": space_to_json(self.observation_space),
             "action_space": space_to_json(self.action_space),
         }
@@ -309,93 +292,22 @@ def _stack(observations: list[Observation]) -> Observation:
     return np.stack(observations)
 
 
-def _build_config(config_type: type, values: Any, what: str):
-    """A config dataclass from a checkpoint's JSON object, each value checked against its field's type first."""
-    if not isinstance(values, dict):
-        raise ValueError(f"{what} config must be a JSON object, got {preview(values)}")
-    known = {f.name for f in dataclasses.fields(config_type)}
-    unknown = set(values) - known
-    if unknown:
-        raise ValueError(f"unknown {what} option(s) {sorted(unknown)}; valid options: {sorted(known)}")
-    _check_types(config_type, values, f"{what} option")
-    return config_type(**{name: tuple(v) if isinstance(v, list) else v for name, v in values.items()})
-
-
-def _check_types(config_type: type, values: dict[str, Any], what: str) -> None:
-    """Raise a ValueError naming the first of `values` (fields of `config_type`) whose value does not fit its type."""
-    hints = typing.get_type_hints(config_type)
-    for name, value in values.items():
-        if not _json_fits(_as_json(value), hints[name]):
-            raise ValueError(f"{what} {name} must be {_type_name(hints[name])} (sizes at most {MAX_WIDTH}), got {preview(value)}")
-
-
-def _as_json(value: Any) -> Any:
-    """What Python callers pass as JSON would have it: tuples as lists, numpy scalars as Python numbers."""
-    if isinstance(value, (tuple, list)):
-        return [_as_json(v) for v in value]
-    return value.item() if isinstance(value, np.generic) else value
-
-
-def _type_name(hint: Any) -> str:
-    """A field's type as a reader writes it: `tuple[int, ...]`, not `typing.Tuple[int, ...]`."""
-    return str(hint).replace("typing.", "") if typing.get_origin(hint) else getattr(hint, "__name__", str(hint))
-
-
-def _json_fits(value: Any, hint: Any) -> bool:
-    """Whether a JSON value fits a config field's type annotation (ints bounded by MAX_WIDTH, floats finite)."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        return any(_json_fits(value, arg) for arg in args)
-    if origin is typing.Literal:
-        return isinstance(value, str) and value in args
-    if origin is tuple:
-        if not isinstance(value, list) or len(value) > MAX_LAYERS:
-            return False
-        if len(args) == 2 and args[1] is Ellipsis:
-            return all(_json_fits(v, args[0]) for v in value)
-        return len(value) == len(args) and all(_json_fits(v, arg) for v, arg in zip(value, args))
-    if hint is type(None):
-        return value is None
-    if hint is bool:
-        return isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool) and abs(value) <= MAX_WIDTH
-    if hint is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if hint is str:
-        return isinstance(value, str)
-    return False
-
-
-def policy_options(method: str) -> set[str]:
-    """The option names `make_policy` takes for `method` (encoder, action representation, chunking and head
-    fields)."""
-    configs = (EncoderConfig, ActionConfig, ChunkConfig, head_class(method).config_class)
-    return {f.name for config in configs for f in dataclasses.fields(config)}
-
-
 def make_policy(
     method: str, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0, **overrides: Any
 ) -> Policy:
     """Build a policy; `overrides` set fields of `EncoderConfig`, `ActionConfig`, `ChunkConfig` or the method's head
-    config by name (e.g. `chunk_size=8`).
+    config by name (e.g. `chunk_size=8`), each name owned by one of them (`stochact.model.config.policy_config`).
 
     Weights are initialised from `seed` without touching the caller's global torch RNG.
     """
-    head_type = head_class(method)
-    valid = policy_options(method)
-    if unknown := set(overrides) - valid:
-        raise ValueError(f"unknown option(s) {sorted(unknown)} for method {method!r}; valid options: {sorted(valid)}")
-    configs = []
-    for config_type in (EncoderConfig, head_type.config_class, ActionConfig, ChunkConfig):
-        names = {f.name for f in dataclasses.fields(config_type)}
-        values = {k: v for k, v in overrides.items() if k in names}
-        _check_types(config_type, values, "policy option")
-        configs.append(config_type(**values))
-    encoder_config, head_config, action_config, chunk_config = configs
+    return build_policy(policy_config(method, **overrides), observation_space, action_space, seed)
+
+
+def build_policy(config: PolicyConfig, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0) -> Policy:
+    """The policy `config` describes, its weights initialised from `seed` without touching the global torch RNG."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return Policy(method, observation_space, action_space, encoder_config, head_config, action_config, chunk_config)
+        return Policy(config, observation_space, action_space)
 
 
 def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:
@@ -414,13 +326,12 @@ def load_policy(directory: str | os.PathLike, device: str | torch.device | None 
     try:
         with safetensors.safe_open(weights_path, framework="pt") as weights:  # reads the header only
             shapes = {name: tuple(weights.get_slice(name).get_shape()) for name in weights.keys()}
-            config = _with_settled_decoder(config, shapes)
             with torch.device("meta"):
                 expected = _policy_from_config(config, config_path).state_dict()
             total = sum(t.numel() for t in expected.values())
             if total > MAX_ELEMENTS:
                 raise ValueError(f"{config_path} describes {total:,} parameters, more than the {MAX_ELEMENTS:,} a checkpoint may hold")
-            _check_weights_fit(shapes, expected, weights_path, config["method"])
+            _check_weights_fit(shapes, expected, weights_path, _policy_config(config, config_path).method)
             tensors = {name: weights.get_tensor(name) for name in shapes}
     except safetensors.SafetensorError as error:
         raise ValueError(f"weights file {weights_path} is damaged or truncated ({error})") from None
@@ -468,51 +379,32 @@ def _read_config(path: Path) -> dict[str, Any]:
         config = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as error:
         raise ValueError(f"checkpoint config {path} is not valid JSON ({error})") from None
-    if not isinstance(config, dict) or config.get("format") != CHECKPOINT_FORMAT:
-        found = preview(config.get("format")) if isinstance(config, dict) else None
-        raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format={found})")
+    found = config.get("format") if isinstance(config, dict) else None
+    if found in FIRST_VERSION_READING:
+        raise ValueError(
+            f"{path} is a {found} checkpoint, which this version no longer reads: retrain it with `stochact train`, "
+            f"or load it with stochact {FIRST_VERSION_READING[found]}"
+        )
+    if found != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format={preview(found)})")
+    if unknown := set(config) - CONFIG_KEYS:
+        raise ValueError(f"{path} holds unknown entries {sorted(unknown)}; a {CHECKPOINT_FORMAT} policy.json has {sorted(CONFIG_KEYS)}")
     return config
+
+
+def _policy_config(config: dict[str, Any], path: Path) -> PolicyConfig:
+    return from_json(PolicyConfig, config.get("policy"), f"{path} policy config")
 
 
 def _policy_from_config(config: dict[str, Any], path: Path) -> Policy:
     """The architecture `config` (a policy.json) describes, with fresh weights on the current default device."""
-    method = config.get("method")
-    if not isinstance(method, str) or method not in HEADS:
-        raise ValueError(f"checkpoint {path.parent} uses unknown method {preview(method)}; known methods: {', '.join(HEADS)}")
-    head_type = HEADS[method]
+    settings = _policy_config(config, path)
     try:
         observation_space = space_from_json(config.get("observation_space"))
         action_space = space_from_json(config.get("action_space"))
     except ValueError as error:
         raise ValueError(f"{path}: {error}") from None
-    return Policy(
-        method,
-        observation_space,
-        action_space,
-        _build_config(EncoderConfig, _with_cnn(config.get("encoder_config")), "encoder"),
-        _build_config(head_type.config_class, config.get("head_config"), f"{method} head"),
-        _build_config(ActionConfig, config.get("action_config", {}), "action"),
-        _build_config(ChunkConfig, config.get("chunk_config", {}), "chunk"),
-    )
-
-
-def _with_settled_decoder(config: dict[str, Any], shapes: dict[str, tuple[int, ...]]) -> dict[str, Any]:
-    """A variational policy saved with `decoder="auto"` and no factorised candidate among its weights has settled its
-    decoder (policies saved before the choice was made at the first fit); its weights say which one it is."""
-    head_config = config.get("head_config")
-    if config.get("method") != "variational" or not isinstance(head_config, dict) or head_config.get("decoder") != "auto":
-        return config
-    if any(name.startswith("head._factorized_candidate.") for name in shapes):
-        return config
-    decoder = "factorized" if any(name.startswith("head.decoder.net.") for name in shapes) else "autoregressive"
-    return {**config, "head_config": {**head_config, "decoder": decoder}}
-
-
-def _with_cnn(encoder_config: Any) -> Any:
-    """An encoder config that names no `cnn` was saved when "stride2" was the only image CNN."""
-    if isinstance(encoder_config, dict) and "cnn" not in encoder_config:
-        return {**encoder_config, "cnn": "stride2"}
-    return encoder_config
+    return Policy(settings, observation_space, action_space)
 
 
 def _check_weights_fit(shapes: dict[str, tuple[int, ...]], expected: dict[str, torch.Tensor], path: Path, method: str) -> None:

@@ -31,11 +31,13 @@ from stochact.training.checkpoint import DEFAULT_CHECKPOINT_EVERY
 from stochact.data.batches import GlobalBatches
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, streamed_batches
-from stochact.model.heads.base import Batch
 from stochact.model.history import history_rows
 from stochact.outputs import write_text
 from stochact.model.policy import Policy
 from stochact.training.validation import ValidationConfig, Validator, split_episodes
+
+Batch = dict[str | None, torch.Tensor]
+"""A batch of observations as the encoder takes it: one tensor per observation entry (None: a plain Box)."""
 
 
 def train(
@@ -123,7 +125,7 @@ def train(
 
     torch.manual_seed(seed + distributed.rank())  # each process its own noise, as rows of one batch get their own
     batches = torch.Generator().manual_seed(seed)
-    optimizers = policy.head.configure_optimizers(policy, lr)
+    optimizers = make_optimizers(policy, lr)
     main = distributed.is_main()
     run_dir = Path(checkpoint_dir) if checkpoint_dir is not None else None
     settings = checkpoint.run_key(
@@ -163,9 +165,8 @@ def train(
         bar = tqdm(range(done.step, steps), desc=f"train {policy.method}", disable=not (progress and main), leave=False)
         for step, (batch, batch_actions) in zip(bar, source):
             sampler.draw(batches)
-            metrics = policy.head.training_step(
-                policy, batch, batch_actions, optimizers, step / steps, max_grad_norm=max_grad_norm
-            )
+            features = policy.encoder(batch, augment=True)
+            metrics = policy.head.training_step(features, batch_actions, optimizers, step / steps, max_grad_norm)
             if not all(math.isfinite(metrics.get(name, 0.0)) for name in watched):
                 _diverged(step, metrics, run_dir)
             if average is not None:
@@ -211,6 +212,15 @@ def train(
         if writer is not None:
             writer.close()
     return history
+
+
+def make_optimizers(policy: Policy, lr: float) -> dict[str, torch.optim.Optimizer]:
+    """The head's optimisers over the encoder's and its own parameters, each an Adam at `lr` times the head's
+    scale (`Head.configure_optimizers`)."""
+    def make_optimizer(parameters: list[torch.nn.Parameter], lr_scale: float = 1.0, **options) -> torch.optim.Optimizer:
+        return torch.optim.Adam(parameters, lr=lr * lr_scale, **options)
+
+    return policy.head.configure_optimizers(list(policy.encoder.parameters()), make_optimizer)
 
 
 def _open_log(path: Path, history: list[dict[str, float]]) -> IO[str]:

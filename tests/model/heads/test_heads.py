@@ -1,7 +1,6 @@
 """One suite over every registered method: build, train a little, sample, save, load."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -145,21 +144,16 @@ def test_variational_decoder_for_binned_actions_is_settled_by_the_demonstrations
     observations = random_batch(VECTOR, 200, rng)
     actions = rng.choice([0.0, 0.3, 1.0], size=(200, 2)) if keyboard else rng.uniform(0.0, 1.0, size=(200, 2))
     policy = stochact.make_policy("variational", VECTOR, CONTINUOUS, **SMALL)
-    assert policy.head_config.decoder == "auto"
+    assert policy.config.head.decoder == "auto"
     stochact.train(policy, stochact.Demonstrations(observations, actions.astype(np.float32)), steps=3, batch_size=16, seed=0, progress=False)
     expected = Factorized if keyboard else AutoregressiveHead
     assert type(policy.head.decoder) is expected
-    assert policy.head_config.decoder == ("factorized" if keyboard else "autoregressive")
+    assert policy.config.head.decoder == ("factorized" if keyboard else "autoregressive")
     assert not any(name.startswith("_factorized_candidate") for name in policy.state_dict())
     saved = policy.save(tmp_path / "policy")
-    # A checkpoint saved before the decoder was settled at the first fit says "auto"; its weights say which it is.
-    unsettled = tmp_path / "unsettled"
-    shutil.copytree(saved, unsettled)
-    config = json.loads((unsettled / "policy.json").read_text())
-    config["head_config"]["decoder"] = "auto"
-    (unsettled / "policy.json").write_text(json.dumps(config))
+    assert json.loads((saved / "policy.json").read_text())["policy"]["head"]["decoder"] == policy.config.head.decoder
     probe = observations[:5]
-    for loaded in (stochact.load_policy(saved), stochact.load_policy(unsettled)):
+    for loaded in (stochact.load_policy(saved),):
         assert type(loaded.head.decoder) is expected
         assert np.allclose(loaded.log_prob(probe, actions[:5].astype(np.float32)), policy.log_prob(probe, actions[:5].astype(np.float32)), atol=1e-5)
     if keyboard:

@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import Any, Callable, ClassVar
 
 import torch
 from torch import nn
 
-from stochact.training import distributed
 from stochact.model.encoders import layer_sizes
 from stochact.model.spaces import ActionSpec
+from stochact.training import distributed
 
-if TYPE_CHECKING:
-    from stochact.model.policy import Policy
-
-Batch = dict[str | None, torch.Tensor]
+OptimizerFactory = Callable[..., torch.optim.Optimizer]
+"""`make_optimizer(parameters, lr_scale=1.0, **adam_options)`: the trainer's Adam at its learning rate times
+`lr_scale`, so the trainer owns the optimiser and its rate and a head only says what it updates."""
 
 
 @dataclass
@@ -94,21 +93,26 @@ class Head(nn.Module, abc.ABC):
         without mixtures. For diagnosing collapse (`stochact.analysis.diagnostics`)."""
         return {}
 
-    def configure_optimizers(self, policy: "Policy", lr: float) -> dict[str, torch.optim.Optimizer]:
-        """One Adam over the whole policy (the paper trains every network with Adam)."""
-        return {"policy": torch.optim.Adam(policy.parameters(), lr=lr)}
+    def configure_optimizers(
+        self, encoder_parameters: list[nn.Parameter], make_optimizer: OptimizerFactory
+    ) -> dict[str, torch.optim.Optimizer]:
+        """One Adam over the encoder and the head together (the paper trains every network with Adam).
+
+        The encoder's parameters are the ones whose features `training_step` receives: a head that updates them
+        puts them in one of its optimisers.
+        """
+        return {"policy": make_optimizer([*encoder_parameters, *self.parameters()])}
 
     def training_step(
         self,
-        policy: "Policy",
-        observations: Batch,
+        features: torch.Tensor,
         actions: torch.Tensor,
         optimizers: dict[str, torch.optim.Optimizer],
         progress: float,
         max_grad_norm: float | None = None,
-    ) -> dict[str, float]:
-        """One update on a batch; heads with several optimisers (GANs) override this."""
-        features = policy.encoder(observations, augment=True)
+    ) -> dict[str, Any]:
+        """One update on a batch, given the encoder's features of its observations (with their graph, so that the
+        loss trains the encoder too); heads with several optimisers (GANs) override this."""
         loss, metrics = self.loss(features, actions, progress)
         optimizer = optimizers["policy"]
         optimizer.zero_grad(set_to_none=True)

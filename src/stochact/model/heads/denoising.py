@@ -139,14 +139,14 @@ class DenoisingHead(Head):
         u = torch.rand(batch, device=device)
         return 1 - u.pow(1 / self.config.low_noise_emphasis)
 
-    def configure_optimizers(self, policy, lr):
-        return {"policy": torch.optim.Adam(policy.parameters(), lr=lr * self.config.lr_scale)}
+    def configure_optimizers(self, encoder_parameters, make_optimizer):
+        return {"policy": make_optimizer([*encoder_parameters, *self.parameters()], self.config.lr_scale)}
 
-    def training_step(self, policy, observations, actions, optimizers, progress, max_grad_norm=None):
+    def training_step(self, features, actions, optimizers, progress, max_grad_norm=None):
         for group in optimizers["policy"].param_groups:  # the cosine decay of `lr_scale`
             group.setdefault("initial_lr", group["lr"])
             group["lr"] = group["initial_lr"] * 0.5 * (1 + math.cos(math.pi * progress))
-        return super().training_step(policy, observations, actions, optimizers, progress, max_grad_norm)
+        return super().training_step(features, actions, optimizers, progress, max_grad_norm)
 
     def loss(self, features, actions, progress):
         draws = self.config.noise_draws

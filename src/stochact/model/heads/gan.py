@@ -14,7 +14,7 @@ import torch
 from torch.nn import functional as F
 
 from stochact.model.encoders import mlp
-from stochact.model.heads.base import Batch, Head, HeadConfig, average_and_clip_gradients
+from stochact.model.heads.base import Head, HeadConfig, average_and_clip_gradients
 from stochact.model.heads.distributions import encode_actions, encoding_width, gumbel, normal
 from stochact.model.spaces import ActionSpec
 
@@ -90,12 +90,12 @@ class GanHead(Head):
     def validation_loss(self, features, actions):
         return None
 
-    def configure_optimizers(self, policy, lr):
+    def configure_optimizers(self, encoder_parameters, make_optimizer):
+        """The encoder learns through the generator's loss only; the critic has an optimiser of its own."""
         cfg = self.config
-        generator_params = list(policy.encoder.parameters()) + list(self.generator.parameters())
         return {
-            "generator": torch.optim.Adam(generator_params, lr=lr * cfg.lr_scale, betas=cfg.betas),
-            "discriminator": torch.optim.Adam(self.discriminator.parameters(), lr=lr * cfg.lr_scale, betas=cfg.betas),
+            "generator": make_optimizer([*encoder_parameters, *self.generator.parameters()], cfg.lr_scale, betas=cfg.betas),
+            "discriminator": make_optimizer(list(self.discriminator.parameters()), cfg.lr_scale, betas=cfg.betas),
         }
 
     def discriminator_loss(self, features: torch.Tensor, real: torch.Tensor, fake: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
@@ -110,8 +110,7 @@ class GanHead(Head):
         logit = self._critic(features, fake)
         return F.binary_cross_entropy_with_logits(logit, torch.ones_like(logit))
 
-    def training_step(self, policy, observations: Batch, actions, optimizers, progress, max_grad_norm=None):
-        features = policy.encoder(observations, augment=True)
+    def training_step(self, features, actions, optimizers, progress, max_grad_norm=None):
         frozen = features.detach()
         real = encode_actions(self.spec.dims, actions)
         for _ in range(self.config.critic_steps):
