@@ -38,10 +38,10 @@ def write_dataset(path: Path, samples: int) -> None:
 
 
 def run(processes: int, batch_size: int, data: Path, out: Path, args: argparse.Namespace) -> dict:
-    train = ["-m", "stochact", "train", str(data), "--method", args.method, "--steps", str(args.steps),
-             "--batch-size", str(batch_size), "--val-fraction", "0", "--out", str(out), "--no-progress"]
+    train = ["-m", "stochact", "train", str(data), "--policy.method", args.method, "--training.steps", str(args.steps),
+             "--training.batch_size", str(batch_size), "--training.val_fraction", "0", "--out", str(out), "--no-progress"]
     launcher = [sys.executable] if processes == 1 else [
-        sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
+        sys.executable, "--policy.method", "torch.distributed.run", "--standalone", f"--nproc_per_node={processes}"]
     env = {**os.environ, "PYTHONPATH": str(SRC), "OMP_NUM_THREADS": str(args.threads)}
     subprocess.run([*launcher, *train], env=env, check=True, capture_output=True, text=True)
     last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
@@ -72,10 +72,10 @@ def compare(batch_size: int, data: Path, root: Path, args: argparse.Namespace) -
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--method", default="independent")
+    parser.add_argument("--policy.method", default="independent")
     parser.add_argument("--samples", type=int, default=20_000)
-    parser.add_argument("--steps", type=int, default=100)
-    parser.add_argument("--batch-size", type=int, nargs="+", default=[256, 2048, 8192],
+    parser.add_argument("--training.steps", type=int, default=100)
+    parser.add_argument("--training.batch_size", type=int, nargs="+", default=[256, 2048, 8192],
                         help="Global batches to compare at: each is split between the processes.")
     parser.add_argument("--repeats", type=int, default=3, help="Pairs of runs per batch size.")
     parser.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each process.")

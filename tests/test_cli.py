@@ -31,11 +31,13 @@ def test_collect_train_eval_analyze(tmp_path):
         assert sorted(file["data"]) == ["demo_0", "demo_1", "demo_2"]
         assert file["data/demo_0"].attrs["seed"] == 7
 
-    result = _run("train", data, "--method", "independent", "--steps", 30, "--out", run, "--no-progress")
+    result = _run("train", data, "--policy.method", "independent", "--training.steps", 30, "--out", run, "--no-progress")
     assert result.exit_code == 0, result.output
-    assert {"policy.json", "model.safetensors", "metrics.jsonl", "task.json"} <= {p.name for p in run.iterdir()}
-    task = json.loads((run / "task.json").read_text())
-    assert task["env_args"]["env_name"] == "stochact/DriveStraight-v0" and task["method"] == "independent"
+    assert {"policy.json", "model.safetensors", "metrics.jsonl", "run.json"} <= {p.name for p in run.iterdir()}
+    saved = json.loads((run / "run.json").read_text())
+    assert saved["task"]["env_args"]["env_name"] == "stochact/DriveStraight-v0"
+    assert saved["run"]["policy"]["method"] == "independent" and saved["run"]["training"]["steps"] == 30
+    assert saved["run"]["training"]["batch_size"] == 64 and saved["run"]["data"]["streaming"] is False  # settled
     assert [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()][-1] == 29
 
     result = _run("eval", run, "--episodes", 2, "--seed", 3, "--num-envs", 1, "--no-progress")
@@ -58,7 +60,7 @@ def grid_run(tmp_path_factory):
     """A dataset and a checkpoint of the gridworld (fast to train)."""
     root = tmp_path_factory.mktemp("grid")
     collect("tests.gridworld:GridWorld-v0", 4, out=root / "grid.hdf5", expert_fn=make_grid_expert, progress=False)
-    result = _run("train", root / "grid.hdf5", "--method", "autoregressive", "--steps", 5, "--out", root / "run",
+    result = _run("train", root / "grid.hdf5", "--policy.method", "autoregressive", "--training.steps", 5, "--out", root / "run",
                   "--no-progress")
     assert result.exit_code == 0, result.output
     return root
@@ -88,25 +90,25 @@ def test_unknown_task_and_method(tmp_path, grid_run):
         "DriveStraightExpert has no setting 'NOPE'",
     )
     _assert_one_line_error(
-        _run("train", grid_run / "grid.hdf5", "--method", "telepathy", "--out", tmp_path / "r"),
+        _run("train", grid_run / "grid.hdf5", "--policy.method", "telepathy", "--out", tmp_path / "r"),
         "unknown method 'telepathy'", "autoregressive",
     )
 
 
 def test_missing_and_corrupt_datasets(tmp_path):
     _assert_one_line_error(
-        _run("train", tmp_path / "missing.hdf5", "--method", "independent", "--out", tmp_path / "r"), "does not exist"
+        _run("train", tmp_path / "missing.hdf5", "--policy.method", "independent", "--out", tmp_path / "r"), "does not exist"
     )
     corrupt = tmp_path / "corrupt.hdf5"
     corrupt.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
-    _assert_one_line_error(_run("train", corrupt, "--method", "independent", "--out", tmp_path / "r"), "corrupt.hdf5")
+    _assert_one_line_error(_run("train", corrupt, "--policy.method", "independent", "--out", tmp_path / "r"), "corrupt.hdf5")
     _assert_one_line_error(_run("analyze", corrupt), "not a readable HDF5 file")
 
 
 def test_unwritable_outputs(tmp_path, grid_run):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    _assert_one_line_error(_run("train", grid_run / "grid.hdf5", "--method", "independent", "--out", blocker / "run"),
+    _assert_one_line_error(_run("train", grid_run / "grid.hdf5", "--policy.method", "independent", "--out", blocker / "run"),
                            "cannot write to output folder")
     _assert_one_line_error(_run("collect", "stochact/DriveStraight-v0", "-n", 1, "--out", blocker / "d.hdf5"),
                            "cannot write")
@@ -115,18 +117,35 @@ def test_unwritable_outputs(tmp_path, grid_run):
 
 def test_checkpoint_that_does_not_fit_the_task(tmp_path, grid_run):
     run = grid_run / "run"
-    task_path = run / "task.json"
-    original = task_path.read_text()
+    run_path = run / "run.json"
+    original = run_path.read_text()
     try:
-        task = json.loads(original)
-        task["env_args"]["env_name"] = "stochact/DriveStraight-v0"  # 8 sensor bits, not a grid position
-        task_path.write_text(json.dumps(task))
+        saved = json.loads(original)
+        saved["task"]["env_args"]["env_name"] = "stochact/DriveStraight-v0"  # 8 sensor bits, not a grid position
+        run_path.write_text(json.dumps(saved))
         _assert_one_line_error(_run("eval", run, "-n", 1, "--num-envs", 1), "does not match")
     finally:
-        task_path.write_text(original)
-    _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "task.json is missing")
-    (tmp_path / "task.json").write_text("{}")
-    _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "task.json is damaged")
+        run_path.write_text(original)
+    _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "run.json is missing")
+    (tmp_path / "run.json").write_text("{}")
+    _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "run.json is not a stochact-run/1 file")
+    (tmp_path / "run.json").write_text('{"format": "stochact-run/1", "task": []}')
+    _assert_one_line_error(_run("eval", tmp_path, "-n", 1), "run.json is damaged")
+
+
+def test_a_saved_run_config_repeats_the_run_and_options_after_it_change_only_what_they_name(tmp_path, grid_run):
+    first, second = tmp_path / "first", tmp_path / "second"
+    args = ("--policy.method", "independent", "--policy.head.hidden_sizes", 16, 16, "--training.steps", 6, "--no-progress")
+    assert _run("train", grid_run / "grid.hdf5", "--out", first, *args).exit_code == 0
+    result = _run("train", "--config", first / "run.json", "--out", second, "--training.seed", 1, "--no-progress")
+    assert result.exit_code == 0, result.output
+    before, after = (json.loads((run / "run.json").read_text())["run"] for run in (first, second))
+    assert after["policy"] == before["policy"] and after["policy"]["head"]["hidden_sizes"] == [16, 16]
+    assert {k: v for k, v in after["training"].items() if before["training"][k] != v} == {"seed": 1}
+    assert after["data"] == before["data"] and after["out"] == str(second)
+    repeated = tmp_path / "repeated"
+    assert _run("train", "--config", first / "run.json", "--out", repeated, "--no-progress").exit_code == 0
+    assert (repeated / "model.safetensors").read_bytes() == (first / "model.safetensors").read_bytes()
 
 
 def test_eval_records_the_success_signal_and_time_limit(grid_run):
@@ -143,10 +162,10 @@ def test_eval_records_the_success_signal_and_time_limit(grid_run):
 
 
 def test_a_batch_larger_than_the_dataset_is_refused_with_its_size(tmp_path, grid_run):
-    samples = json.loads((grid_run / "run" / "task.json").read_text())["samples"]
+    samples = json.loads((grid_run / "run" / "run.json").read_text())["task"]["samples"]
     _assert_one_line_error(
-        _run("train", grid_run / "grid.hdf5", "-m", "independent", "--batch-size", 20_000_000, "--out", tmp_path / "r"),
-        f"--batch-size 20000000 is larger than", f"{samples} samples; pass at most {samples}",
+        _run("train", grid_run / "grid.hdf5", "--policy.method", "independent", "--training.batch_size", 20_000_000, "--out", tmp_path / "r"),
+        f"training.batch_size 20000000 is larger than", f"{samples} samples; pass at most 64",
     )
     assert not any((tmp_path / "r").iterdir())
 
@@ -163,7 +182,7 @@ def test_a_missing_optional_dependency_names_its_extra(tmp_path, grid_run, monke
     find_spec = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "tensorboard" else find_spec(name, *a))
     _assert_one_line_error(
-        _run("train", grid_run / "grid.hdf5", "-m", "independent", "--tensorboard", tmp_path / "tb", "--out", tmp_path / "r"),
+        _run("train", grid_run / "grid.hdf5", "--policy.method", "independent", "--training.tensorboard", tmp_path / "tb", "--out", tmp_path / "r"),
         "stochact train needs the formats extra (module tensorboard is missing)",
     )
 
@@ -173,7 +192,7 @@ def test_an_unknown_expert_option_stops_eval_before_any_rollout(tmp_path, monkey
 
     data, run = tmp_path / "car.hdf5", tmp_path / "run"
     assert _run("collect", "stochact/DriveStraight-v0", "-n", 1, "--out", data, "--no-progress").exit_code == 0
-    assert _run("train", data, "-m", "independent", "--steps", 2, "--out", run, "--no-progress").exit_code == 0
+    assert _run("train", data, "--policy.method", "independent", "--training.steps", 2, "--out", run, "--no-progress").exit_code == 0
 
     def no_rollouts(*args, **kwargs):
         raise AssertionError("rolled out before checking the demonstrator's options")
@@ -186,8 +205,9 @@ def test_an_unknown_expert_option_stops_eval_before_any_rollout(tmp_path, monkey
 
 
 def test_non_finite_float_options_are_refused(tmp_path, grid_run):
-    for option, value in (("--lr", "inf"), ("--ema-decay", "nan")):
-        _assert_one_line_error(
-            _run("train", grid_run / "grid.hdf5", "-m", "independent", option, value, "--out", tmp_path / "r"),
-            f"{option} must be a finite number, got {value}",
-        )
+    for option, value, message in (("--training.lr", "inf", "training.lr must be a finite number > 0, got inf"),
+                                   ("--training.ema_decay", "nan", "training.ema_decay must be in (0, 1) or None, got nan")):
+        result = _run("train", grid_run / "grid.hdf5", "--policy.method", "independent", option, value, "--out", tmp_path / "r")
+        shown = " ".join(result.stderr.replace("│", " ").split())  # the usage error's box, unwrapped
+        assert result.exit_code == 2 and message in shown and "Traceback" not in result.output
+        assert not (tmp_path / "r").exists()

@@ -38,8 +38,8 @@ def test_export_then_analyze_train_and_eval_from_the_lerobot_folder(tmp_path):
     assert page.count("data:image/png;base64,") == 3  # the heat map and two histograms, inlined
 
     run = tmp_path / "run"
-    result = _run("train", tmp_path / "lerobot", "--method", "autoregressive", "--steps", 20, "--out", run,
-                  "--tensorboard", tmp_path / "tb", "--no-progress")
+    result = _run("train", tmp_path / "lerobot", "--policy.method", "autoregressive", "--training.steps", 20, "--out", run,
+                  "--training.tensorboard", tmp_path / "tb", "--no-progress")
     assert result.exit_code == 0, result.output
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -60,7 +60,7 @@ def test_a_dataset_without_env_trains_and_eval_asks_for_env(tmp_path):
     demos, info = load_demonstrations(tmp_path / "grid.hdf5")
     export_lerobot(demos, dataclasses.replace(info, env_name=None, env_kwargs={}, env_type=None), tmp_path / "anon", fps=4)
     run = tmp_path / "run"
-    assert _run("train", tmp_path / "anon", "--method", "independent", "--steps", 5, "--out", run, "--no-progress").exit_code == 0
+    assert _run("train", tmp_path / "anon", "--policy.method", "independent", "--training.steps", 5, "--out", run, "--no-progress").exit_code == 0
 
     result = _run("eval", run, "--episodes", 1, "--no-progress")
     assert result.exit_code == 1

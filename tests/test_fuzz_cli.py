@@ -23,10 +23,12 @@ DEEP_JSON = ("[" * 100_000 + "]" * 100_000, '{"a": ' * 5_000 + "1" + "}" * 5_000
              '{"a": ' * (MAX_JSON_DEPTH + 1) + "1" + "}" * (MAX_JSON_DEPTH + 1))
 WRONG_JSON = ("[1]", '"x"', "null", "1e400", "{", '{"a": NaN}', "{}" * 3)
 POLICY_OPTIONS = (
-    '{"hidden_sizes": []}', '{"hidden_sizes": "256"}', '{"hidden_sizes": [1e400]}', '{"hidden_sizes": [true]}',
-    '{"trunk_sizes": "64"}', '{"feature_dim": "128"}', '{"feature_dim": 1e400}', '{"feature_dim": 1e30}',
-    '{"chunk_size": 1e30}', '{"min_obs_std": NaN}', '{"min_obs_std": -Infinity}', '{"cnn": "resnet"}',
-    '{"ignore": "abc"}', '{"ignore": [1]}', '{"nope": 1}', '{"hidden_sizes": [2147483648]}',
+    ["--policy.head.hidden_sizes"], ["--policy.head.hidden_sizes", "256x"], ["--policy.head.hidden_sizes", "1e400"],
+    ["--policy.head.hidden_sizes", "True"], ["--policy.encoder.trunk_sizes", "-64"], ["--policy.encoder.feature_dim", "0"],
+    ["--policy.encoder.feature_dim", "1e400"], ["--policy.encoder.feature_dim", str(10**30)],
+    ["--policy.chunking.chunk_size", str(10**30)], ["--policy.encoder.min_obs_std", "nan"],
+    ["--policy.encoder.min_obs_std", "-inf"], ["--policy.encoder.cnn", "resnet"], ["--policy.encoder.ignore", "abc"],
+    ["--policy.nope", "1"], ["--policy.head.hidden_sizes", "2147483648"],
 )
 
 
@@ -45,8 +47,9 @@ def _outcome(args: list[str]) -> str:
     assert "Traceback" not in result.output, f"stochact {shown}:\n{result.output}"
     if result.exit_code == 0:
         return "ok"
-    if result.exit_code == 2:
-        assert "Usage" in result.output or "Invalid value" in result.output, f"stochact {shown}:\n{result.output}"
+    if result.exit_code == 2:  # click's usage errors, and those of the run config's options (tyro's)
+        assert any(mark in result.output for mark in ("Usage", "Invalid value", "For full helptext")), \
+            f"stochact {shown}:\n{result.output}"
         return "usage"
     lines = result.stderr.strip().splitlines()
     assert result.exit_code == 1 and len(lines) == 1 and lines[0].startswith("error: "), f"stochact {shown}:\n{result.output}"
@@ -57,7 +60,7 @@ def _outcome(args: list[str]) -> str:
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     assert _outcome(["collect", TASK, "-n", "2", "--out", str(root / "car.hdf5"), "--no-progress"]) == "ok"
-    assert _outcome(["train", str(root / "car.hdf5"), "-m", "independent", "--steps", "2", "--out", str(root / "run"),
+    assert _outcome(["train", str(root / "car.hdf5"), "--policy.method", "independent", "--training.steps", "2", "--out", str(root / "run"),
                      "--no-progress"]) == "ok"
     return root
 
@@ -70,16 +73,16 @@ def _matches(outcome: str, expected: str) -> bool:
 def _train_cases() -> list[tuple[list[str], str]]:
     """(extra arguments of `train`, the outcome they must have)."""
     cases: list[tuple[list[str], str]] = []
-    for option in ("--lr", "--ema-decay", "--val-fraction"):
+    for option in ("--training.lr", "--training.ema_decay", "--training.val_fraction"):
         cases += [([option, value], "refused") for value in NON_FINITE]
-    cases += [(["--batch-size", value], "error") for value in HUGE]
-    cases += [(["--seed", value], "error") for value in BAD_SEEDS]
-    cases += [(["--checkpoint-every", value], "ok") for value in HUGE]
-    cases += [(["--val-every", value], "ok") for value in HUGE]
-    cases += [(["--policy-kwargs", value], "error") for value in (*DEEP_JSON, *WRONG_JSON, *POLICY_OPTIONS)]
-    cases += [(["--policy-kwargs", '{"hidden_sizes": [8], "trunk_sizes": []}'], "ok")]
-    cases += [(["--memory-budget", value], "error") for value in ("nan", "-5G", "1e400G", "lots")]
-    cases += [(["--method", "telepathy"], "error"), (["--lr", "0"], "error"), (["--lr", "1e30"], "error")]
+    cases += [(["--training.batch_size", value], "refused") for value in HUGE]
+    cases += [(["--training.seed", value], "refused") for value in BAD_SEEDS]
+    cases += [(["--training.checkpoint_every", value], "ok") for value in HUGE]
+    cases += [(["--training.val_every", value], "ok") for value in HUGE]
+    cases += [(option, "refused") for option in POLICY_OPTIONS]
+    cases += [(["--policy.head.hidden_sizes", "8", "--policy.encoder.trunk_sizes"], "ok")]
+    cases += [(["--data.memory_budget", value], "error") for value in ("nan", "-5G", "1e400G", "lots")]
+    cases += [(["--policy.method", "telepathy"], "error"), (["--training.lr", "0"], "refused"), (["--training.lr", "1e30"], "error")]
     return cases
 
 
@@ -87,7 +90,7 @@ def test_train(run, tmp_path):
     data = str(run / "car.hdf5")
     failures = []
     for i, (extra, expected) in enumerate(_train_cases()):
-        args = ["train", data, "-m", "independent", "--steps", "2", "--out", str(tmp_path / f"r{i}"), "--no-progress",
+        args = ["train", data, "--policy.method", "independent", "--training.steps", "2", "--out", str(tmp_path / f"r{i}"), "--no-progress",
                 *extra]
         outcome = _outcome(args)
         if not _matches(outcome, expected):
@@ -135,10 +138,3 @@ def test_collect_analyze_export_reproduce(run, tmp_path):
         if not _matches(outcome := _outcome(args), expected)
     ]
     assert not failures, "\n".join(failures)
-
-
-def test_deep_json_names_the_option():
-    result = _invoke(["train", "x.hdf5", "-m", "independent", "--out", "r", "--policy-kwargs", DEEP_JSON[2]])
-    assert result.exit_code == 1
-    assert f"--policy-kwargs is nested deeper than {MAX_JSON_DEPTH} levels" in result.stderr
-    assert json.loads(DEEP_JSON[2])  # valid JSON, which Python parses: the bound refuses it

@@ -53,16 +53,16 @@ def finished(tmp_path_factory):
     """A dataset and a finished run on it."""
     root = tmp_path_factory.mktemp("outputs")
     _ok("collect", TASK, "-n", 2, "--out", root / "car.hdf5", "--no-progress")
-    _ok("train", root / "car.hdf5", "-m", "independent", "--steps", 4, "--checkpoint-every", 2, "--out", root / "run",
+    _ok("train", root / "car.hdf5", "--policy.method", "independent", "--training.steps", 4, "--training.checkpoint_every", 2, "--out", root / "run",
         "--no-progress")
     return root
 
 
 def test_train_replaces_planted_links(finished, tmp_path):
     run = finished / "run"
-    names = ["metrics.jsonl", "task.json", "policy.json", "model.safetensors", "last/policy.json", "last/training.json"]
+    names = ["metrics.jsonl", "run.json", "policy.json", "model.safetensors", "last/policy.json", "last/training.json"]
     victims = {name: _plant(run / name, tmp_path / "victims") for name in names}
-    _ok("train", finished / "car.hdf5", "-m", "independent", "--steps", 4, "--checkpoint-every", 2, "--out", run,
+    _ok("train", finished / "car.hdf5", "--policy.method", "independent", "--training.steps", 4, "--training.checkpoint_every", 2, "--out", run,
         "--no-progress")
     for name, victim in victims.items():
         _assert_replaced(run / name, victim)
@@ -131,7 +131,7 @@ def test_train_refuses_a_folder_that_is_not_a_run(finished, tmp_path):
     (out / "holiday.jpg").write_text(VICTIM)
     (out / "last").mkdir()
     (out / "last" / "keep.txt").write_text(VICTIM)
-    args = ("train", data, "-m", "independent", "--steps", 2, "--out", out, "--no-progress")
+    args = ("train", data, "--policy.method", "independent", "--training.steps", 2, "--out", out, "--no-progress")
     _one_line_error(_run(*args), "unfinished run")
     (out / "last" / "keep.txt").unlink()
     (out / "last").rmdir()
@@ -145,8 +145,8 @@ def test_a_failed_rerun_keeps_the_finished_runs_checkpoint(finished, tmp_path):
     run = finished / "run"
     before = (run / "last" / "model.safetensors").read_bytes()
     # lr 1e30 blows the weights up at the first step: the run stops before its first checkpoint (step 50).
-    result = _run("train", finished / "car.hdf5", "-m", "independent", "--steps", 100, "--checkpoint-every", 50,
-                  "--lr", 1e30, "--out", run, "--no-progress")
+    result = _run("train", finished / "car.hdf5", "--policy.method", "independent", "--training.steps", 100, "--training.checkpoint_every", 50,
+                  "--training.lr", 1e30, "--out", run, "--no-progress")
     _one_line_error(result, "training diverged at step")
     assert "last good checkpoint (step 4)" in result.stderr
     assert (run / "last" / "model.safetensors").read_bytes() == before

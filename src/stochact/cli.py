@@ -20,6 +20,7 @@ into a folder that holds anything but a finished run without --overwrite.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib
 import importlib.util
 import json
@@ -33,12 +34,12 @@ import gymnasium
 import typer
 
 import stochact
-from stochact.training.checkpoint import BEST, BEST_FILE, DEFAULT_CHECKPOINT_EVERY, LAST
+from stochact.config import RUN_FILE
+from stochact.training.checkpoint import BEST, BEST_FILE, LAST
 from stochact.envs.trust import module_of, trust_modules
 from stochact.extras import extra_for, install_hint
 from stochact.outputs import write_text
 from stochact.model.policy import CONFIG_FILE
-from stochact.training.validation import ValidationConfig
 
 app = typer.Typer(
     name="stochact",
@@ -48,13 +49,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-TASK_FILE = "task.json"
-"""Written by `train` beside the checkpoint: the dataset's env_args, so `eval` knows the task."""
 EVAL_FILE = "eval.json"
 METRICS_FILE = "metrics.jsonl"
-DEFAULT_BATCH_SIZE = 64
-"""`train`'s batch when --batch-size is not given, whatever the dataset's size (rows are drawn with replacement); a
---batch-size given must not exceed the dataset's samples."""
 
 EXPERT_OPTIONS_HELP = (
     'JSON settings of the scripted demonstrator, e.g. \'{"OVERSHOOT": 0.5}\' for FetchPickAndPlace (its upper-case '
@@ -142,13 +138,6 @@ def _trust(modules: list[str] | None, *typed_env_ids: str | None) -> None:
     trust_modules([*(modules or ()), *filter(None, (module_of(i) for i in typed_env_ids if i))])
 
 
-def _finite(**options: float | None) -> None:
-    """Refuse a non-finite value for any float option (click accepts "nan" and "inf" as floats)."""
-    for name, value in options.items():
-        if value is not None and not math.isfinite(value):
-            raise ValueError(f"--{name.replace('_', '-')} must be a finite number, got {value}")
-
-
 MAX_SEED = 2**32 - 1
 """Largest --seed: numpy's legacy seeding, which some Gymnasium tasks use, takes 32-bit seeds."""
 
@@ -178,7 +167,7 @@ def _check_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
         return
     if resume:
         return  # `stochact.training.checkpoint.restore` says what is missing
-    if (out / TASK_FILE).is_file() and (out / CONFIG_FILE).is_file():
+    if (out / RUN_FILE).is_file() and (out / CONFIG_FILE).is_file():
         return
     if (out / LAST).is_dir():
         raise ValueError(f"{out} holds an unfinished run: pass --resume to continue it, or --overwrite to start again")
@@ -226,144 +215,99 @@ def collect(
     )
 
 
-@app.command()
-def train(
-    dataset: Path = typer.Argument(..., help=DATASET_HELP),
-    method: str = typer.Option(..., "--method", "-m", help="One of: " + ", ".join(stochact.methods())),
-    out: Path = typer.Option(..., "--out", "-o", help="Folder for the checkpoint, metrics and task."),
-    steps: int = typer.Option(2000, min=1, help="Gradient steps."),
-    seed: int = typer.Option(0, help="Seeds the weights and the batches."),
-    batch_size: Optional[int] = typer.Option(
-        None, min=1,
-        help=f"Samples per gradient step, drawn with replacement, at most the dataset's sample count (default: "
-        f"{DEFAULT_BATCH_SIZE}, whatever the dataset's size).",
-    ),
-    lr: float = typer.Option(1e-3, min=0.0),
-    ema_decay: Optional[float] = typer.Option(
-        None, help="Save the moving average of the weights with this decay (e.g. 0.995) instead of the last step's.",
-    ),
-    policy_kwargs: str = typer.Option(
-        "{}", help='JSON options for `stochact.make_policy` (encoder, action, chunking and head fields), e.g. '
-        '\'{"chunk_size": 8}\' to predict and execute chunks of 8 actions.',
-    ),
-    tensorboard: Optional[Path] = typer.Option(None, help="Also log the training metrics for TensorBoard to this folder."),
-    checkpoint_every: int = typer.Option(
-        DEFAULT_CHECKPOINT_EVERY, min=1, help="Steps between the resumable checkpoints in --out/last."
-    ),
-    resume: bool = typer.Option(
-        False, "--resume", help="Continue the run in --out from its last checkpoint (same dataset and options)."
-    ),
-    overwrite: bool = typer.Option(
-        False, "--overwrite",
-        help="Train into --out even when it holds files other than a finished stochact run (its last/ and best/ "
-        "are replaced; other files are left as they are).",
-    ),
-    val_fraction: float = typer.Option(
-        0.0, min=0.0, max=0.99,
-        help="Share of the episodes held out for the validation loss that picks --out/best (e.g. 0.1). Default 0: "
-        "train on every episode, as with the paper's 10-15 demonstrations, where keeping the best by validation "
-        "loss did not help (docs/results/README.md).",
-    ),
-    val_every: int = typer.Option(ValidationConfig.every, min=1, help="Steps between validation losses."),
-    rollout_every: Optional[int] = typer.Option(
-        None, min=1,
-        help="Also roll the policy out in the dataset's env every N steps; --out/best is then the most successful (slow).",
-    ),
-    rollout_episodes: int = typer.Option(ValidationConfig.rollout_episodes, min=1, help="Episodes per rollout evaluation."),
-    streaming: Optional[bool] = typer.Option(
-        None, "--streaming/--in-memory",
-        help="Read images from the HDF5 file batch by batch, or load the dataset whole (default: stream when it "
-        "does not fit --memory-budget).",
-    ),
-    memory_budget: Optional[str] = typer.Option(
-        None, help="Largest dataset to load whole, e.g. 8G (default: half of the RAM free now)."
-    ),
-    workers: int = typer.Option(2, min=0, help="Reader processes for a streamed dataset (0: read in the training process)."),
-    trust_env_module: Optional[list[str]] = typer.Option(None, help=TRUST_HELP),
-    allow_external_storage: bool = typer.Option(False, help=ALLOW_EXTERNAL_HELP),
-    progress: bool = typer.Option(True, help="Show a progress bar."),
-) -> None:
-    """Train one method on a dataset; writes the final policy, metrics.jsonl and task.json to --out, the latest
-    checkpoint to --out/last and the best policy by validation to --out/best.
+@app.command(
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []},
+    add_help_option=False,
+)
+def train(ctx: typer.Context) -> None:
+    """Train one method on a dataset: stochact train DATASET --out FOLDER [--policy.method M] [--policy.head.X ...]
+    (--help lists every option; `stochact.config`).
 
-    Under torchrun (`torchrun --nproc_per_node=N -m stochact train ...`) the N processes share each batch of
-    --batch-size samples and rank 0 writes the outputs (docs/scaling.md).
+    Writes the final policy, metrics.jsonl and run.json (the settled settings and the task) to --out, the latest
+    checkpoint to --out/last and the best policy by validation to --out/best. Under torchrun
+    (`torchrun --nproc_per_node=N -m stochact train ...`) the N processes share each batch and rank 0 writes the
+    outputs (docs/scaling.md).
     """
     from stochact.training import distributed
 
-    with _one_line_errors("train"), distributed.process_group():
-        from stochact.data.streaming import StreamingConfig, load_training_data, parse_size
-        from stochact.evaluation.evaluate import demonstration_mode_counts
+    with _one_line_errors("train"):
+        from stochact.config import parse_train_command
 
-        if method not in stochact.methods():
-            raise ValueError(f"unknown method {method!r}; known methods: {', '.join(stochact.methods())}")
-        _finite(lr=lr, ema_decay=ema_decay, val_fraction=val_fraction)
-        _check_seed(seed)
-        options = _json_object(policy_kwargs, "--policy-kwargs")
-        if distributed.is_main():  # the others would find rank 0's first files there
-            _check_run_folder(out, resume, overwrite)
-        _writable_dir(out)
-        if tensorboard is not None:
-            _writable_dir(tensorboard)
-            if importlib.util.find_spec("tensorboard") is None:
-                raise ModuleNotFoundError("tensorboard", name="tensorboard")
-        _trust(trust_env_module)
-        budget = parse_size(memory_budget) if memory_budget is not None else None
-        demos, info = load_training_data(
-            dataset, streaming=streaming, memory_budget=budget, allow_external=allow_external_storage
-        )
-        if batch_size is not None and batch_size > len(demos):  # rather than allocate a batch of that many rows
-            raise ValueError(
-                f"--batch-size {batch_size} is larger than {dataset}'s {len(demos)} samples; pass at most {len(demos)}"
-            )
-        validation = _validation_config(info.env_args, val_fraction, val_every, rollout_every, rollout_episodes)
-        policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **options)
-        history = stochact.train(
-            policy, demos, steps=steps, batch_size=batch_size or DEFAULT_BATCH_SIZE, seed=seed, lr=lr,
-            log_path=out / METRICS_FILE, progress=progress, tensorboard_dir=tensorboard,
-            episode_index=info.episode_index(), validation=validation, checkpoint_dir=out,
-            checkpoint_every=checkpoint_every, resume=resume, streaming=StreamingConfig(num_workers=workers),
-            ema_decay=ema_decay,
-        )
-        if not distributed.is_main():
-            return
-        policy.save(out)
-        task = {
-            "env_args": info.env_args,
-            "dataset": str(dataset.resolve()),
-            "episodes": len(info.episodes),
-            "samples": len(demos),
-            "method": method,
-            "steps": steps,
-            "seed": seed,
-            "val_fraction": val_fraction,
-            "policy_kwargs": options,
-            "demonstration_modes": demonstration_mode_counts(episode.mode for episode in info.episodes),
-        }
-        for folder in (out, out / BEST):
-            if folder.is_dir() and not folder.is_symlink():  # a `best` of this run is a folder of its own
-                write_text(folder / TASK_FILE, json.dumps(task, indent=2) + "\n")
-    best = f"; best by {_best_summary(out / BEST)}" if (out / BEST).is_dir() else ""
+        command = parse_train_command(ctx.args)
+    with _one_line_errors("train"), distributed.process_group():
+        run, history, samples = _train_run(command)
+    if history is None:
+        return
+    best = f"; best by {_best_summary(run.out / BEST)}" if (run.out / BEST).is_dir() else ""
     typer.echo(
-        f"trained {method} for {steps} steps on {len(demos)} samples (final loss {history[-1]['loss']:.4f}); "
-        f"saved to {out}{best}"
+        f"trained {run.policy.method} for {run.training.steps} steps on {samples} samples (final loss "
+        f"{history[-1]['loss']:.4f}); saved to {run.out}{best}"
     )
 
 
-def _validation_config(
-    env_args: dict[str, Any], fraction: float, every: int, rollout_every: int | None, rollout_episodes: int
-) -> ValidationConfig | None:
-    if fraction == 0 and rollout_every is None:
-        return None
-    rollouts = {}
-    if rollout_every is not None:
-        if not env_args.get("env_name"):
-            raise ValueError("--rollout-every needs a dataset that names its environment; this one names none")
-        rollouts = dict(
-            rollout_env=env_args["env_name"], rollout_env_kwargs=env_args.get("env_kwargs") or {},
-            rollout_every=rollout_every, rollout_episodes=rollout_episodes,
+def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
+    """Settle `command.run` against its dataset, train it and write the run folder; returns the settled run, the
+    metrics (None on a process other than rank 0) and the training samples."""
+    from stochact.config import DEFAULT_BATCH_SIZE, run_document
+    from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, load_training_data, parse_size
+    from stochact.evaluation.evaluate import demonstration_mode_counts
+    from stochact.model.policy import build_policy
+    from stochact.training import distributed
+
+    run, training = command.run, command.run.training
+    if run.data.path is None:
+        raise ValueError("train needs a dataset: stochact train DATASET --out FOLDER (or --data.path)")
+    if run.out is None:
+        raise ValueError("train needs an output folder: --out FOLDER")
+    out, dataset = run.out, run.data.path.resolve()
+    run = dataclasses.replace(run, data=dataclasses.replace(run.data, path=dataset))
+    if distributed.is_main():  # the others would find rank 0's first files there
+        _check_run_folder(out, command.resume, command.overwrite)
+    _writable_dir(out)
+    if training.tensorboard is not None:
+        _writable_dir(training.tensorboard)
+        if importlib.util.find_spec("tensorboard") is None:
+            raise ModuleNotFoundError("tensorboard", name="tensorboard")
+    _trust(list(run.data.trust_env_module))
+    budget = parse_size(run.data.memory_budget) if run.data.memory_budget is not None else None
+    demos, info = load_training_data(
+        dataset, streaming=run.data.streaming, memory_budget=budget, allow_external=run.data.allow_external_storage
+    )
+    batch_size = training.batch_size or DEFAULT_BATCH_SIZE
+    if batch_size > max(len(demos), DEFAULT_BATCH_SIZE):  # rather than allocate a batch of that many rows
+        raise ValueError(
+            f"training.batch_size {batch_size} is larger than {dataset}'s {len(demos)} samples; pass at most "
+            f"{max(len(demos), DEFAULT_BATCH_SIZE)}"
         )
-    return ValidationConfig(fraction=fraction, every=every, **rollouts)
+    run = dataclasses.replace(
+        run,
+        data=dataclasses.replace(run.data, streaming=isinstance(demos, StreamingDemonstrations)),
+        training=dataclasses.replace(training, batch_size=batch_size),
+    )
+    training = run.training
+    policy = build_policy(run.policy, info.observation_space, info.action_space, seed=training.seed)
+    history = stochact.train(
+        policy, demos, steps=training.steps, batch_size=batch_size, seed=training.seed, lr=training.lr,
+        max_grad_norm=training.max_grad_norm, log_path=out / METRICS_FILE, log_every=training.log_every,
+        progress=command.progress, tensorboard_dir=training.tensorboard, episode_index=info.episode_index(),
+        validation=training.validation(info.env_args), checkpoint_dir=out, checkpoint_every=training.checkpoint_every,
+        resume=command.resume, streaming=StreamingConfig(num_workers=run.data.workers), ema_decay=training.ema_decay,
+    )
+    if not distributed.is_main():
+        return run, None, len(demos)
+    policy.save(out)
+    run = dataclasses.replace(run, policy=policy.config)  # with what the head settled at the first fit
+    task = {
+        "env_args": info.env_args,
+        "dataset": str(dataset.resolve()),
+        "episodes": len(info.episodes),
+        "samples": len(demos),
+        "demonstration_modes": demonstration_mode_counts(episode.mode for episode in info.episodes),
+    }
+    for folder in (out, out / BEST):
+        if folder.is_dir() and not folder.is_symlink():  # a `best` of this run is a folder of its own
+            write_text(folder / RUN_FILE, run_document(run, task))
+    return run, history, len(demos)
 
 
 def _best_summary(directory: Path) -> str:
@@ -373,12 +317,15 @@ def _best_summary(directory: Path) -> str:
 
 
 def read_task(directory: Path) -> dict[str, Any]:
-    """The env_args `train` recorded beside a checkpoint (env_name None: the dataset named no env)."""
-    path = directory / TASK_FILE
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} is missing; train the checkpoint with `stochact train` (it records the task)")
+    """The task `train` recorded in a run folder's run.json (its env_args: env_name None when the dataset named no
+    env), checked."""
+    from stochact.config import read_run_file
+
+    path = directory / RUN_FILE
+    task = read_run_file(path).get("task")
     try:
-        task = json.loads(path.read_text())
+        if not isinstance(task, dict):
+            raise TypeError("task is not an object")
         env_args = task["env_args"]
         if not isinstance(env_args, dict):
             raise TypeError("env_args is not an object")
@@ -390,8 +337,8 @@ def read_task(directory: Path) -> dict[str, Any]:
             isinstance(count, int) and not isinstance(count, bool) and count >= 0 for count in modes.values()
         )):
             raise TypeError("demonstration_modes is not an object of episode counts")
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, RecursionError) as err:
-        raise ValueError(f"{path} is damaged ({type(err).__name__}: {str(err)[:100]}); retrain or fix its env_args") from None
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{path} is damaged ({type(err).__name__}: {str(err)[:100]}); retrain or fix its task") from None
     return task
 
 

@@ -256,13 +256,13 @@ def test_cli_trains_and_evaluates_a_chunked_policy(tmp_path):
     data, run = tmp_path / "car.hdf5", tmp_path / "run"
     collect("stochact/DriveStraight-v0", 3, 0, data, progress=False)
     invoke = lambda *args: CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
-    result = invoke("train", data, "--method", "autoregressive", "--steps", 10, "--out", run, "--no-progress",
-                    "--policy-kwargs", '{"chunk_size": 4, "execute_steps": 2, "hidden_sizes": [16]}')
+    result = invoke("train", data, "--policy.method", "autoregressive", "--training.steps", 10, "--out", run, "--no-progress",
+                    "--policy.chunking.chunk_size", 4, "--policy.chunking.execute_steps", 2, "--policy.head.hidden_sizes", 16)
     assert result.exit_code == 0, result.output
     assert stochact.load_policy(run).config.chunking == ChunkConfig(chunk_size=4, execute_steps=2)
-    assert json.loads((run / "task.json").read_text())["policy_kwargs"]["chunk_size"] == 4
+    assert json.loads((run / "run.json").read_text())["run"]["policy"]["chunking"]["chunk_size"] == 4
     result = invoke("eval", run, "--episodes", 2, "--num-envs", 1, "--no-progress", "--no-fidelity")
     assert result.exit_code == 0, result.output
     assert json.loads((run / "eval.json").read_text())["episodes"] == 2
-    result = invoke("train", data, "--method", "autoregressive", "--out", run, "--policy-kwargs", '{"chunk_sizes": 4}')
-    assert result.exit_code == 1 and result.stderr.startswith("error: unknown option(s) ['chunk_sizes']")
+    result = invoke("train", data, "--policy.method", "autoregressive", "--out", run, "--policy.chunking.chunk_sizes", 4)
+    assert result.exit_code == 2 and "Unrecognized options: --policy.chunking.chunk_sizes" in result.stderr

@@ -44,8 +44,8 @@ def grid_data(tmp_path_factory):
 
 def test_two_processes_train_like_one_with_the_same_global_batch(grid_data, tmp_path):
     run = tmp_path / "run"
-    result = _torchrun("train", grid_data, "--method", "independent", "--steps", STEPS, "--batch-size", BATCH,
-                       "--val-fraction", 0, "--out", run, "--no-progress")
+    result = _torchrun("train", grid_data, "--policy.method", "independent", "--training.steps", STEPS, "--training.batch_size", BATCH,
+                       "--training.val_fraction", 0, "--out", run, "--no-progress")
     assert result.stdout.count("trained independent") == 1  # rank 0 alone reports and writes
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 2  # steps 0 and STEPS - 1
 
@@ -68,6 +68,6 @@ def test_two_processes_train_like_one_with_the_same_global_batch(grid_data, tmp_
 
 def test_a_gan_with_two_optimisers_stays_in_sync(grid_data, tmp_path):
     # train() compares the processes' weights after the first step and fails if any optimiser skipped averaging.
-    _torchrun("train", grid_data, "--method", "gan", "--steps", 2, "--batch-size", 8, "--out", tmp_path / "gan",
+    _torchrun("train", grid_data, "--policy.method", "gan", "--training.steps", 2, "--training.batch_size", 8, "--out", tmp_path / "gan",
               "--no-progress")
     assert (tmp_path / "gan" / "model.safetensors").is_file()

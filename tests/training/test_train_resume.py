@@ -21,7 +21,7 @@ from tests.gridworld import make_grid_expert
 
 ROOT = Path(__file__).resolve().parents[2]
 STEPS, EVERY, KILL_AT = 200, 50, 130
-TRAIN = ("--steps", STEPS, "--checkpoint-every", EVERY, "--val-fraction", 0.2, "--val-every", 40, "--no-progress")
+TRAIN = ("--training.steps", STEPS, "--training.checkpoint_every", EVERY, "--training.val_fraction", 0.2, "--training.val_every", 40, "--no-progress")
 
 # Runs `stochact ARGS` in a fresh process that SIGKILLs itself before its (KILL_AT + 1)-th training step: a
 # deterministic stand-in for a kill from outside, between two checkpoints.
@@ -63,7 +63,7 @@ def dataset(tmp_path_factory) -> Path:
 # wgan shares gan's two optimisers and differs only in its critic's loss; its 5 critic steps would triple the time.
 RESUMED_METHODS = [m for m in stochact.methods() if m != "wgan"]
 # ...and once with a weight average, which the checkpoint carries beside the weights.
-RESUMED_RUNS = [(method, ()) for method in RESUMED_METHODS] + [("variational", ("--ema-decay", 0.99))]
+RESUMED_RUNS = [(method, ()) for method in RESUMED_METHODS] + [("variational", ("--training.ema_decay", 0.99))]
 
 
 @pytest.mark.slow  # trains every method twice, in subprocesses killed and resumed
@@ -72,16 +72,16 @@ def test_killed_and_resumed_run_matches_an_uninterrupted_one(method, options, da
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT)]),
            "OMP_NUM_THREADS": str(torch.get_num_threads())}
     killed = subprocess.run(
-        [sys.executable, "-c", DOOMED_RUN, str(KILL_AT), "train", str(dataset), "-m", method, "--out", str(tmp_path / "a"),
+        [sys.executable, "-c", DOOMED_RUN, str(KILL_AT), "train", str(dataset), "--policy.method", method, "--out", str(tmp_path / "a"),
          *map(str, TRAIN + options)],
         env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
     )
     assert killed.returncode == -signal.SIGKILL, killed.stderr
     assert json.loads((tmp_path / "a" / "last" / checkpoint.PROGRESS_FILE).read_text())["step"] == KILL_AT // EVERY * EVERY
 
-    result = _train(dataset, "-m", method, "--out", tmp_path / "a", *TRAIN, *options, "--resume")
+    result = _train(dataset, "--policy.method", method, "--out", tmp_path / "a", *TRAIN, *options, "--resume")
     assert result.exit_code == 0, result.output
-    reference = _train(dataset, "-m", method, "--out", tmp_path / "b", *TRAIN, *options)
+    reference = _train(dataset, "--policy.method", method, "--out", tmp_path / "b", *TRAIN, *options)
     assert reference.exit_code == 0, reference.output
 
     for name in ("model.safetensors", "last/model.safetensors", "last/training.pt"):
@@ -105,20 +105,20 @@ def _one_line_error(result) -> str:
 
 def test_resuming_what_cannot_be_resumed_is_a_one_line_error(dataset, tmp_path):
     run = tmp_path / "run"
-    assert "nothing to resume" in _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--resume"))
-    assert _train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--no-progress").exit_code == 0
+    assert "nothing to resume" in _one_line_error(_train(dataset, "--policy.method", "independent", "--out", run, "--training.steps", 20, "--resume"))
+    assert _train(dataset, "--policy.method", "independent", "--out", run, "--training.steps", 20, "--no-progress").exit_code == 0
     assert "already finished its 20 steps" in _one_line_error(
-        _train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--resume")
+        _train(dataset, "--policy.method", "independent", "--out", run, "--training.steps", 20, "--resume")
     )
-    message = _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--lr", 0.01, "--resume"))
+    message = _one_line_error(_train(dataset, "--policy.method", "independent", "--out", run, "--training.steps", 20, "--training.lr", 0.01, "--resume"))
     assert "different settings (lr: 0.001 -> 0.01)" in message
-    message = _one_line_error(_train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--ema-decay", 0.9, "--resume"))
+    message = _one_line_error(_train(dataset, "--policy.method", "independent", "--out", run, "--training.steps", 20, "--training.ema_decay", 0.9, "--resume"))
     assert "different settings (ema_decay:" in message
 
 
 def test_a_fresh_run_keeps_the_earlier_checkpoint_until_its_own_first_one(dataset, tmp_path, monkeypatch):
     run = tmp_path / "run"
-    assert _train(dataset, "-m", "independent", "--out", run, "--steps", 20, "--val-fraction", 0.2, "--val-every", 5,
+    assert _train(dataset, "--policy.method", "independent", "--out", run, "--training.steps", 20, "--training.val_fraction", 0.2, "--training.val_every", 5,
                   "--no-progress").exit_code == 0
     assert (run / checkpoint.BEST).is_dir()
     seen, save = [], checkpoint.save
@@ -128,7 +128,7 @@ def test_a_fresh_run_keeps_the_earlier_checkpoint_until_its_own_first_one(datase
         save(run_dir, *args, **kwargs)
 
     monkeypatch.setattr(checkpoint, "save", spy)
-    assert _train(dataset, "-m", "independent", "--out", run, "--steps", 30, "--checkpoint-every", 10,
+    assert _train(dataset, "--policy.method", "independent", "--out", run, "--training.steps", 30, "--training.checkpoint_every", 10,
                   "--no-progress").exit_code == 0
     assert seen == [(20, True), (10, False), (20, False)]  # the earlier run's, until the first new one replaces it
     assert checkpoint.saved_step(run) == 30 and not (run / checkpoint.BEST).exists()
@@ -136,18 +136,18 @@ def test_a_fresh_run_keeps_the_earlier_checkpoint_until_its_own_first_one(datase
 
 def test_a_weight_average_decay_outside_0_1_is_a_one_line_error(dataset, tmp_path):
     for decay in (0, 1, 1.5):
-        message = _one_line_error(_train(dataset, "-m", "independent", "--out", tmp_path / "run", "--steps", 5, "--ema-decay", decay))
+        message = _one_line_error(_train(dataset, "--policy.method", "independent", "--out", tmp_path / "run", "--training.steps", 5, "--training.ema_decay", decay))
         assert "ema_decay must be in (0, 1)" in message
 
 
 def test_too_few_episodes_to_hold_one_out(tmp_path):
     collect("tests.gridworld:GridWorld-v0", 1, out=tmp_path / "one.hdf5", expert_fn=make_grid_expert, progress=False)
-    args = (tmp_path / "one.hdf5", "-m", "independent", "--out", tmp_path / "run", "--steps", 5, "--no-progress")
-    assert "holds out 1 of 1 episode(s)" in _one_line_error(_train(*args, "--val-fraction", 0.1))
+    args = (tmp_path / "one.hdf5", "--policy.method", "independent", "--out", tmp_path / "run", "--training.steps", 5, "--no-progress")
+    assert "holds out 1 of 1 episode(s)" in _one_line_error(_train(*args, "--training.val_fraction", 0.1))
     assert _train(*args).exit_code == 0  # by default every episode is trained on
 
 
 def test_python_dash_m_runs_the_command():
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     result = subprocess.run([sys.executable, "-m", "stochact", "train", "--help"], env=env, capture_output=True, text=True)
-    assert result.returncode == 0 and "Usage: stochact train" in result.stdout and "--resume" in result.stdout
+    assert result.returncode == 0 and "usage: stochact train" in result.stdout and "--resume" in result.stdout

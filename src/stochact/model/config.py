@@ -114,7 +114,7 @@ def from_json(config_type: type[Config], values: Any, what: str, max_int: int = 
     if not isinstance(values, dict):
         raise ValueError(f"{what} must be a JSON object, got {preview(values)}")
     if config_type is PolicyConfig:
-        return _policy_config_from_json(values, what, max_int)
+        return _policy_config_from_json(values, what, min(max_int, MAX_WIDTH))  # an architecture's sizes stay small
     hints = typing.get_type_hints(config_type)
     known = {f.name for f in dataclasses.fields(config_type)}
     if unknown := set(values) - known:
