@@ -7,7 +7,7 @@
 Importing the package registers the benchmark tasks with Gymnasium (`stochact/Reach-v0`, ...).
 """
 
-__version__ = "0.2.0"
+from stochact.version import __version__
 
 from stochact import envs  # noqa: E402,F401  (registers the tasks)
 from stochact.data.demonstrations import Demonstrations  # noqa: E402

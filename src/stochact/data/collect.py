@@ -12,9 +12,9 @@ import gymnasium
 import numpy as np
 from tqdm import tqdm
 
-import stochact
 from stochact.data.hdf5 import DemoWriter
 from stochact.envs.trust import make_env, module_of
+from stochact.experts import make_expert
 from stochact.experts.base import Expert
 from stochact.model.spaces import ActionSpec
 from stochact.evaluation.success import JudgeSuccess, SuccessConfig, judgement_in
@@ -52,7 +52,7 @@ def collect(
     require_success: bool = False,
     max_attempts: int | None = None,
     success: SuccessConfig = SuccessConfig(),
-    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
+    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = make_expert,
     expert_options: Mapping[str, Any] | None = None,
 ) -> CollectSummary:
     """Run `task`'s demonstrator for `episodes` episodes and write them to `out` (robomimic HDF5).
@@ -133,7 +133,7 @@ def _copy_observation(obs):
 def run_expert_episode(
     env: gymnasium.Env,
     episode_seed: int,
-    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
+    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = make_expert,
 ):
     """One demonstrator episode: (observations before each action, actions (T, D), rewards (T,), final info,
     the observation after the last action).

@@ -32,7 +32,6 @@ import h5py
 import numpy as np
 from gymnasium import spaces
 
-import stochact
 from stochact.data.checks import (
     Budget,
     check_array_decl,
@@ -47,6 +46,7 @@ from stochact.data.checks import (
 from stochact.data.demonstrations import Demonstrations
 from stochact.envs.trust import UnknownEnvError, make_env
 from stochact.outputs import move_into_place, temporary_beside
+from stochact.version import __version__
 from stochact.model.spaces import ActionSpec, preview, space_from_json, space_to_json
 
 GYM_ENV_TYPE = 2
@@ -138,7 +138,7 @@ class DemoWriter:
             self.num_episodes = 0
             self._next_index = 0
         self._data = data
-        data.attrs["stochact_version"] = _fixed_text(stochact.__version__)
+        data.attrs["stochact_version"] = _fixed_text(__version__)
         if observation_space is not None:
             data.attrs["observation_space"] = _fixed_text(json.dumps(_compact(space_to_json(observation_space))))
         if action_space is not None:

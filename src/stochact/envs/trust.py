@@ -62,14 +62,12 @@ def make_env(
 ) -> gymnasium.Env:
     """`gymnasium.make(env_id, **env_kwargs, **make_kwargs)` after `check_env_id`, with one-line errors for an
     unknown id, a module that does not import and keyword arguments the env refuses."""
-    from stochact.envs import TASK_IDS
-
     check_env_id(env_id, trusted_modules)
     kwargs = {**dict(env_kwargs or {}), **make_kwargs}
     try:
         return gymnasium.make(env_id, **kwargs)
     except gymnasium.error.Error as err:
-        raise UnknownEnvError(f"unknown task {env_id!r}: {err}; stochact tasks: {', '.join(TASK_IDS)}") from None
+        raise UnknownEnvError(f"unknown task {env_id!r}: {err}; stochact tasks: {', '.join(_stochact_tasks())}") from None
     except ModuleNotFoundError as err:
         missing = extra_for(err)
         hint = f"; it needs the {missing[1]} extra: {install_hint(missing[1])}" if missing else ""
@@ -90,3 +88,8 @@ def trust_modules(modules: Collection[str]) -> None:
         names.add(name.split(".")[0])
     if names:
         os.environ[TRUST_VARIABLE] = ",".join(sorted(_trusted_from_environment() | names))
+
+
+def _stochact_tasks() -> list[str]:
+    """The ids stochact registered with Gymnasium (`stochact.envs`)."""
+    return sorted(env_id for env_id in gymnasium.registry if env_id.startswith("stochact/"))

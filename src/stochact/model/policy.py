@@ -26,6 +26,7 @@ from stochact.model.encoders import ObservationEncoder, check_statistics
 from stochact.model.heads import head_class
 from stochact.model.spaces import ActionSpec, Observation, ObservationSpec, preview, space_from_json, space_to_json
 from stochact.outputs import atomic_path, write_text
+from stochact.version import __version__
 
 CHECKPOINT_FORMAT = "stochact-policy/2"
 """The checkpoint format this version writes and reads; a file in another format is refused, not upgraded."""
@@ -251,8 +252,6 @@ class Policy(nn.Module):
         return self.head.log_prob(features, target).cpu().numpy()
 
     def config_dict(self) -> dict[str, Any]:
-        from stochact import __version__
-
         return {
             "format": CHECKPOINT_FORMAT,
             "stochact_version": __version__,
