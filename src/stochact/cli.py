@@ -248,9 +248,8 @@ def train(ctx: typer.Context) -> None:
 def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
     """Settle `command.run` against its dataset, train it and write the run folder; returns the settled run, the
     metrics (None on a process other than rank 0) and the training samples."""
-    from stochact.config import DEFAULT_BATCH_SIZE, run_document
+    from stochact.config import DEFAULT_BATCH_SIZE, run_document, task_record
     from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, load_training_data, parse_size
-    from stochact.evaluation.evaluate import demonstration_mode_counts
     from stochact.model.policy import build_policy
     from stochact.training import distributed
 
@@ -287,23 +286,15 @@ def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
     training = run.training
     policy = build_policy(run.policy, info.observation_space, info.action_space, seed=training.seed)
     history = stochact.train(
-        policy, demos, steps=training.steps, batch_size=batch_size, seed=training.seed, lr=training.lr,
-        max_grad_norm=training.max_grad_norm, log_path=out / METRICS_FILE, log_every=training.log_every,
-        progress=command.progress, tensorboard_dir=training.tensorboard, episode_index=info.episode_index(),
-        validation=training.validation(info.env_args), checkpoint_dir=out, checkpoint_every=training.checkpoint_every,
-        resume=command.resume, streaming=StreamingConfig(num_workers=run.data.workers), ema_decay=training.ema_decay,
+        policy, demos, **training.train_options(), log_path=out / METRICS_FILE, progress=command.progress,
+        episode_index=info.episode_index(), validation=training.validation(info.env_args), checkpoint_dir=out,
+        resume=command.resume, streaming=StreamingConfig(num_workers=run.data.workers),
     )
     if not distributed.is_main():
         return run, None, len(demos)
     policy.save(out)
     run = dataclasses.replace(run, policy=policy.config)  # with what the head settled at the first fit
-    task = {
-        "env_args": info.env_args,
-        "dataset": str(dataset.resolve()),
-        "episodes": len(info.episodes),
-        "samples": len(demos),
-        "demonstration_modes": demonstration_mode_counts(episode.mode for episode in info.episodes),
-    }
+    task = task_record(info, dataset, len(demos))
     for folder in (out, out / BEST):
         if folder.is_dir() and not folder.is_symlink():  # a `best` of this run is a folder of its own
             write_text(folder / RUN_FILE, run_document(run, task))

@@ -119,6 +119,14 @@ class TrainingConfig:
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"training.val_fraction must be in [0, 1), got {self.val_fraction}")
 
+    def train_options(self) -> dict[str, Any]:
+        """These settings as `stochact.train`'s keyword arguments (with the batch size settled to its default)."""
+        return dict(
+            steps=self.steps, batch_size=self.batch_size or DEFAULT_BATCH_SIZE, seed=self.seed, lr=self.lr,
+            max_grad_norm=self.max_grad_norm, ema_decay=self.ema_decay, checkpoint_every=self.checkpoint_every,
+            log_every=self.log_every, tensorboard_dir=self.tensorboard,
+        )
+
     def validation(self, env_args: dict[str, Any]) -> ValidationConfig | None:
         """The held-out validation these settings ask for on a dataset with `env_args`; None for none."""
         if self.val_fraction == 0 and self.rollout_every is None:
@@ -245,3 +253,17 @@ def read_run_file(path: Path) -> dict[str, Any]:
 def run_document(run: RunConfig, task: dict[str, Any]) -> str:
     """The text of run.json for a settled `run` trained for `task` (env_args, dataset, episodes, ...)."""
     return json.dumps({"format": RUN_FORMAT, "run": to_json(run), "task": task}, indent=2) + "\n"
+
+
+def task_record(info: Any, dataset: Path, samples: int) -> dict[str, Any]:
+    """What run.json records about the data a run was trained on (`info`: the dataset's `DatasetInfo`): the env it
+    names, so `eval` knows the task, and the demonstrations' per-episode modes, to compare a policy's with."""
+    from stochact.evaluation.evaluate import demonstration_mode_counts
+
+    return {
+        "env_args": info.env_args,
+        "dataset": str(Path(dataset).resolve()),
+        "episodes": len(info.episodes),
+        "samples": samples,
+        "demonstration_modes": demonstration_mode_counts(episode.mode for episode in info.episodes),
+    }

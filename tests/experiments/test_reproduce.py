@@ -133,6 +133,19 @@ def test_a_cell_with_action_chunks_trains_on_its_episodes_chunks(tmp_path):
     assert load_policy(cell_dir(tmp_path, cell) / "policy").chunk_size == 3
 
 
+def test_a_cells_run_json_repeats_the_cell_with_stochact_train(tmp_path):
+    from stochact.experiments.reproduce import ensure_dataset, run_cell
+
+    cell = dataclasses.replace(plan(ReproduceConfig(**TINY, out=tmp_path))[1], fidelity=False)
+    run_cell(tmp_path, cell, ensure_dataset(tmp_path, cell))
+    saved = cell_dir(tmp_path, cell) / "run.json"
+    assert json.loads(saved.read_text())["run"]["policy"]["method"] == cell.method
+    result = CliRunner().invoke(app, ["train", "--config", str(saved), "--out", str(tmp_path / "again"), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    repeated, original = tmp_path / "again" / "model.safetensors", cell_dir(tmp_path, cell) / "policy" / "model.safetensors"
+    assert repeated.read_bytes() == original.read_bytes()
+
+
 def test_the_report_states_each_tasks_image_size_and_shift():
     from stochact.experiments.report import _image_size
 

@@ -29,9 +29,12 @@ from typing import Any, Literal
 
 import numpy as np
 
+from stochact.config import DEFAULT_BATCH_SIZE, RUN_FILE, DataConfig, RunConfig, TrainingConfig, run_document, task_record
+from stochact.model.config import policy_config
+from stochact.model.policy import build_policy
+from stochact.outputs import write_text
 from stochact.training.averaging import check_decay
 from stochact.training.checkpoint import DEFAULT_CHECKPOINT_EVERY, LAST, saved_step
-from stochact.outputs import write_text
 
 PaperMetric = Literal["success", "time"]
 
@@ -194,6 +197,15 @@ class Cell:
     def eval_seed(self) -> int:
         return 100_000 + 1000 * self.seed
 
+    def run_config(self, dataset: Path) -> RunConfig:
+        """This cell as the run config `stochact train` takes: `stochact train --config` on the cell's run.json
+        trains the same policy."""
+        return RunConfig(
+            data=DataConfig(path=Path(dataset).resolve()),
+            policy=policy_config(self.method, **self.policy_kwargs),
+            training=TrainingConfig(steps=self.steps, seed=self.seed, ema_decay=self.ema_decay, batch_size=DEFAULT_BATCH_SIZE),
+        )
+
     def key(self) -> dict[str, Any]:
         from stochact import __version__
 
@@ -310,7 +322,7 @@ def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAU
 
     import stochact
     from stochact.data.hdf5 import load_demonstrations
-    from stochact.evaluation.evaluate import FidelityConfig, evaluate
+    from stochact.evaluation.evaluate import FidelityConfig, demonstration_mode_counts, evaluate
 
     torch.set_num_threads(1)
     directory, training = cell_dir(out, cell), training_dir(out, cell)
@@ -322,20 +334,25 @@ def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAU
         write_text(training / "cell.json", json.dumps(cell.key(), indent=2))
     start = time.perf_counter()
     demos, info = load_demonstrations(dataset)
+    run = cell.run_config(dataset)
+    run = dataclasses.replace(run, training=dataclasses.replace(run.training, checkpoint_every=checkpoint_every))
     if done == cell.steps:
         policy = stochact.load_policy(training / LAST)
     else:
-        policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, **cell.policy_kwargs)
+        policy = build_policy(run.policy, info.observation_space, info.action_space, seed=run.training.seed)
         stochact.train(
-            policy, demos, steps=cell.steps, seed=cell.seed, log_path=directory / "metrics.jsonl", progress=False,
-            checkpoint_dir=training, checkpoint_every=checkpoint_every, resume=done is not None, episode_index=info.episode_index(),
-            ema_decay=cell.ema_decay,
+            policy, demos, **run.training.train_options(),
+            log_path=directory / "metrics.jsonl", progress=False, checkpoint_dir=training, resume=done is not None,
+            episode_index=info.episode_index(),
         )
     train_s = time.perf_counter() - start
     policy.save(directory / "policy")
+    run = dataclasses.replace(run, policy=policy.config)
+    write_text(directory / RUN_FILE, run_document(run, task_record(info, dataset, len(demos))))
     result = evaluate(
         policy, cell.env_id, cell.env_kwargs, episodes=cell.episodes, seed=cell.eval_seed, num_envs=1,
         fidelity=FidelityConfig() if cell.fidelity else None,
+        demonstration_modes=demonstration_mode_counts(episode.mode for episode in info.episodes),
     )
     record = {**result.to_dict(), "train_seconds": train_s, "seconds": time.perf_counter() - start, "samples": len(demos)}
     write_text(directory / "eval.json", json.dumps(record, indent=2))
