@@ -19,25 +19,22 @@ into a folder that holds anything but a finished run without --overwrite.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import importlib
 import importlib.util
 import json
-import math
 import os
 from functools import partial
 from pathlib import Path
-from typing import Any, Iterator, Optional
+from typing import Any, Optional
 
-import gymnasium
 import typer
 
 import stochact
 from stochact.config import RUN_FILE
 from stochact.training.checkpoint import BEST, BEST_FILE, LAST
 from stochact.envs.trust import module_of, trust_modules
-from stochact.extras import extra_for, install_hint
+from stochact.cli_errors import one_line_errors
 from stochact.outputs import write_text
 from stochact.model.policy import CONFIG_FILE
 
@@ -67,8 +64,6 @@ MAX_FPS = 1000
 ANALYZE_MAX_SIDE = 64
 """`analyze` decodes LeRobot video at most this large: its features are 8x8 block averages anyway."""
 
-_USER_ERRORS = (ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
-
 TRUST_HELP = (
     "Let env ids that the dataset or run names import this module (ids of the form module:EnvId run its code); "
     "repeatable. stochact and gymnasium_robotics are trusted already."
@@ -81,26 +76,6 @@ MEMORY_BUDGET_HELP = "Most bytes the dataset's arrays may take in memory, e.g. 8
 
 MAX_JSON_DEPTH = 16
 """Deepest nesting of a JSON option (--env-kwargs, --policy-kwargs, --expert-options); settings are flat or nearly."""
-
-
-@contextlib.contextmanager
-def _one_line_errors(command: str = "") -> Iterator[None]:
-    """Turn a user error inside the block into one line `error: ...` and exit status 1; a missing optional
-    dependency is named with the extra that installs it (`command` names the command that needed it)."""
-    try:
-        yield
-    except ModuleNotFoundError as err:
-        missing = extra_for(err)
-        if missing is None:
-            raise
-        module, extra = missing
-        who = " ".join(filter(None, ("stochact", command)))
-        typer.echo(f"error: {who} needs the {extra} extra (module {module} is missing): {install_hint(extra)}", err=True)
-        raise typer.Exit(1) from None
-    except _USER_ERRORS as err:
-        message = str(err).splitlines()[0] if str(err) else type(err).__name__
-        typer.echo(f"error: {message}", err=True)
-        raise typer.Exit(1) from None
 
 
 def _json_object(text: str, option: str) -> dict[str, Any]:
@@ -189,7 +164,7 @@ def collect(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Record the task's scripted demonstrator into a robomimic-layout HDF5 dataset."""
-    with _one_line_errors("collect"):
+    with one_line_errors("collect"):
         from stochact.data.collect import collect as run_collect
         from stochact.evaluation.success import SuccessConfig
 
@@ -230,11 +205,11 @@ def train(ctx: typer.Context) -> None:
     """
     from stochact.training import distributed
 
-    with _one_line_errors("train"):
+    with one_line_errors("train"):
         from stochact.config import parse_train_command
 
         command = parse_train_command(ctx.args)
-    with _one_line_errors("train"), distributed.process_group():
+    with one_line_errors("train"), distributed.process_group():
         run, history, samples = _train_run(command)
     if history is None:
         return
@@ -365,7 +340,7 @@ def eval_command(
     """
     from stochact.training import distributed
 
-    with _one_line_errors("eval"), distributed.process_group():
+    with one_line_errors("eval"), distributed.process_group():
         from stochact.data.formats import load_dataset
         from stochact.evaluation.evaluate import FidelityConfig, evaluate
         from stochact.evaluation.success import SuccessConfig
@@ -428,7 +403,7 @@ def analyze(
     allow_external_storage: bool = typer.Option(False, help=ALLOW_EXTERNAL_HELP),
 ) -> None:
     """Is the dataset stochastic given the observation, and are its action dimensions independent?"""
-    with _one_line_errors("analyze"):
+    with one_line_errors("analyze"):
         from stochact.analysis.page import write_report
         from stochact.analysis.stochasticity import analyze as run_analyze
 
@@ -458,7 +433,7 @@ def export(
     allow_external_storage: bool = typer.Option(False, help=ALLOW_EXTERNAL_HELP),
 ) -> None:
     """Write a dataset in another tool's format (LeRobot v3.0: parquet, MP4 video, JSON metadata)."""
-    with _one_line_errors("export"):
+    with one_line_errors("export"):
         from stochact.data.formats import dataset_format
         from stochact.data.lerobot import export_lerobot, read_info
 

@@ -455,9 +455,9 @@ def register(app) -> None:
         ),
     ) -> None:
         """Reproduce the paper's tables: collect, train every method with every seed, evaluate, report."""
-        from stochact.cli import _one_line_errors
+        from stochact.cli_errors import one_line_errors
 
-        with _one_line_errors():
+        with one_line_errors():
             config = ReproduceConfig(
                 tuple(t.strip() for t in tasks.split(",") if t.strip()),
                 tuple(m.strip() for m in methods.split(",") if m.strip()),

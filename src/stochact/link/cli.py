@@ -15,23 +15,14 @@ from typing import Optional
 import gymnasium
 import typer
 
+from stochact.cli_errors import one_line_errors
 from stochact.link import LinkError, check_positive, format_address
 from stochact.link.auth import BOARD_KEY_FILE, DEFAULT_KEY_PATH, CarKey, generate_key, key_path, load_key, write_key
 from stochact.teleop import DisplayError, InputError
 
 # What a user can cause and fix; anything else is a bug and keeps its traceback.
-_USER_ERRORS = (LinkError, InputError, DisplayError, ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
-
-
-@contextlib.contextmanager
-def _one_line_errors():
-    try:
-        yield
-    except _USER_ERRORS as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(1) from None
-    except KeyboardInterrupt:  # Ctrl-C is how a session ends; what was saved stays saved
-        typer.echo("stopped", err=True)
+_ERRORS = (LinkError, InputError, DisplayError)
+"""This family's own user errors, beside `stochact.cli_errors.USER_ERRORS`."""
 
 
 KEY_OPTION = typer.Option(
@@ -79,7 +70,7 @@ def teleop(
     insecure: bool = INSECURE_OPTION,
 ) -> None:
     """Record your own demonstrations: a window shows the task, you drive it at 5 Hz."""
-    with _one_line_errors():
+    with one_line_errors(also=_ERRORS, interrupted="stopped"):
         import stochact  # noqa: F401  (registers the tasks)
         from stochact.data.hdf5 import DemoWriter
         from stochact.teleop.inputs import make_input
@@ -136,7 +127,7 @@ def car_sim(
     insecure: bool = INSECURE_OPTION,
 ) -> None:
     """Run the simulated car behind the UDP protocol (docs/car-protocol.md), in real time."""
-    with _one_line_errors():
+    with one_line_errors(also=_ERRORS, interrupted="stopped"):
         from stochact.link.car_server import CarSimConfig, CarSimServer
         from stochact.teleop.window import CarSimWindow
 
@@ -181,7 +172,7 @@ def drive_command(
     insecure: bool = INSECURE_OPTION,
 ) -> None:
     """Drive a car over the UDP link, or an arm, with a trained policy at 5 Hz."""
-    with _one_line_errors():
+    with one_line_errors(also=_ERRORS, interrupted="stopped"):
         if (car is None) == (arm is None):
             raise ValueError("drive needs exactly one of --car HOST:PORT and --arm dobot:PORT")
         if arm is not None:
@@ -230,7 +221,7 @@ def car_pair(
     force: bool = typer.Option(False, "--force", help="Replace an existing key (unpairs every car that has it)."),
 ) -> None:
     """Make a new pairing key for a car; copy it to the car by cable, never over the air."""
-    with _one_line_errors():
+    with one_line_errors(also=_ERRORS, interrupted="stopped"):
         path = write_key(key_path(key), generate_key(), overwrite=force)
         typer.echo(f"car key written to {path} (readable by you only); install it on the car with")
         typer.echo(f"  mpremote cp {path} :{BOARD_KEY_FILE}")

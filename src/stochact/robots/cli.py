@@ -6,29 +6,17 @@ in one line on stderr and exit status 1, with the arm stopped.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 from typing import Optional
 
-import gymnasium
 import typer
 
+from stochact.cli_errors import one_line_errors
 from stochact.robots import RobotError
 from stochact.robots.driver import Workspace
 
-_USER_ERRORS = (RobotError, ValueError, FileNotFoundError, OSError, gymnasium.error.Error)
-
-
-@contextlib.contextmanager
-def _one_line_errors():
-    try:
-        yield
-    except _USER_ERRORS as err:
-        message = str(err).splitlines()[0] if str(err) else type(err).__name__
-        typer.echo(f"error: {message}", err=True)
-        raise typer.Exit(1) from None
-    except KeyboardInterrupt:  # Ctrl-C is the operator's stop; the arm was stopped on the way out
-        typer.echo("stopped", err=True)
+_ERRORS = (RobotError,)
+"""This family's own user errors, beside `stochact.cli_errors.USER_ERRORS`."""
 
 
 def _numbers(text: str, count: int, option: str, kind=float) -> tuple:
@@ -58,7 +46,7 @@ def arm_calibrate(
     In the window: drag a rectangle over the workspace; with --port, move the arm by hand (unlock button) and press
     1 / 2 at two opposite corners of the box and H at the home position; Enter saves, Esc quits without saving.
     """
-    with _one_line_errors():
+    with one_line_errors(also=_ERRORS, interrupted="stopped"):
         from stochact.robots.calibration import Calibration
         from stochact.robots.camera import Crop, OpenCVCamera
 
