@@ -206,7 +206,7 @@ def test_an_unknown_expert_option_stops_eval_before_any_rollout(tmp_path, monkey
 
 def test_non_finite_float_options_are_refused(tmp_path, grid_run):
     for option, value, message in (("--training.lr", "inf", "training.lr must be a finite number > 0, got inf"),
-                                   ("--training.ema_decay", "nan", "training.ema_decay must be in (0, 1) or None, got nan")):
+                                   ("--training.ema_decay", "nan", "training.ema_decay must be in (0, 1), got nan")):
         result = _run("train", grid_run / "grid.hdf5", "--policy.method", "independent", option, value, "--out", tmp_path / "r")
         shown = " ".join(result.stderr.replace("│", " ").split())  # the usage error's box, unwrapped
         assert result.exit_code == 2 and message in shown and "Traceback" not in result.output

@@ -223,7 +223,8 @@ def train(ctx: typer.Context) -> None:
 def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
     """Settle `command.run` against its dataset, train it and write the run folder; returns the settled run, the
     metrics (None on a process other than rank 0) and the training samples."""
-    from stochact.config import DEFAULT_BATCH_SIZE, run_document, task_record
+    from stochact.config import run_document, task_record
+    from stochact.training.config import DEFAULT_BATCH_SIZE
     from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, load_training_data, parse_size
     from stochact.model.policy import build_policy
     from stochact.training import distributed

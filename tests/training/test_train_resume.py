@@ -134,10 +134,12 @@ def test_a_fresh_run_keeps_the_earlier_checkpoint_until_its_own_first_one(datase
     assert checkpoint.saved_step(run) == 30 and not (run / checkpoint.BEST).exists()
 
 
-def test_a_weight_average_decay_outside_0_1_is_a_one_line_error(dataset, tmp_path):
+def test_a_weight_average_decay_outside_0_1_is_a_usage_error_naming_it(dataset, tmp_path):
     for decay in (0, 1, 1.5):
-        message = _one_line_error(_train(dataset, "--policy.method", "independent", "--out", tmp_path / "run", "--training.steps", 5, "--training.ema_decay", decay))
-        assert "ema_decay must be in (0, 1)" in message
+        result = _train(dataset, "--policy.method", "independent", "--out", tmp_path / "run", "--training.steps", 5,
+                        "--training.ema_decay", decay)
+        assert result.exit_code == 2 and "training.ema_decay must be in (0, 1)" in result.stderr
+        assert not (tmp_path / "run").exists()
 
 
 def test_too_few_episodes_to_hold_one_out(tmp_path):

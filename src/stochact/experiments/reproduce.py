@@ -29,7 +29,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from stochact.config import DEFAULT_BATCH_SIZE, RUN_FILE, DataConfig, RunConfig, TrainingConfig, run_document, task_record
+from stochact.config import RUN_FILE, DataConfig, RunConfig, run_document, task_record
+from stochact.training.config import DEFAULT_BATCH_SIZE, TrainingConfig
 from stochact.model.config import policy_config
 from stochact.model.policy import build_policy
 from stochact.outputs import write_text
