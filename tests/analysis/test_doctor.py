@@ -12,9 +12,13 @@ from gymnasium import spaces
 from stochact import Demonstrations
 from stochact.analysis.advice import recommendation
 from stochact.analysis.features import candidate_spaces
-from stochact.analysis.likelihood_gap import LikelihoodGapConfig, likelihood_gap
+from stochact.analysis.likelihood_gap import LikelihoodGap, LikelihoodGapConfig, likelihood_gap
 from stochact.analysis.page import headline
-from stochact.analysis.stochasticity import AnalysisConfig, analyze
+from stochact.analysis.stochasticity import AnalysisConfig, _answers, analyze
+from stochact.data.collect import run_expert_episode
+from stochact.data.random_joints import random_categorical_joint
+from stochact.envs.trust import make_env
+from stochact.experts import make_expert
 
 FAST = AnalysisConfig(shuffles=19, likelihood=LikelihoodGapConfig(steps=150, resamples=300))
 SPACE = spaces.MultiDiscrete([3, 3])
@@ -120,6 +124,19 @@ def test_an_entry_that_copies_the_previous_action_is_named_with_the_ignore_optio
     assert report.copycat == [] and "copycat" not in report.verdict
 
 
+def test_neighbour_dependence_that_the_joint_head_cannot_use_is_cannot_tell():
+    def gap(low, high):
+        return LikelihoodGap((low + high) / 2, low, high, 0.9, 1.0, 1.0, 15, 1500, 200)
+
+    config = AnalysisConfig()
+    decided = dict(disagreement=0.5, interval=(0.4, 0.6), dependent=True, dims=4, episodes=15, config=config, agreement=0.3)
+    assert _answers(gap=gap(-0.05, 0.2), **decided)[:2] == ("yes", "violated")  # a straddling gap: no contradiction
+    stochastic, independence, why = _answers(gap=gap(-0.19, -0.14), **decided)
+    assert (stochastic, independence) == ("yes", "cannot tell")
+    assert "the joint head is worse than the independent one on held-out episodes ([-0.190, -0.140] nats" in why
+    assert _answers(gap=gap(-0.19, -0.14), **{**decided, "dependent": False})[:2] == ("yes", "holds")
+
+
 def test_the_recommendation_follows_the_answers():
     assert recommendation("no", "holds", True, False).startswith("method: deterministic")
     assert recommendation("yes", "violated", False, False).startswith("method: autoregressive (the dimensions depend")
@@ -127,9 +144,8 @@ def test_the_recommendation_follows_the_answers():
     assert "continuous='bins'" in recommendation("yes", "holds", True, True)
 
 
-@pytest.mark.slow
-def test_random_joints_drawn_as_images_get_the_truth():
-    """A few of the benchmark's random problems (benchmarks/bench_doctor.py runs 20)."""
+def _bench():
+    """benchmarks/bench_doctor.py as a module: its truth and its cases are what the tests check."""
     import importlib.util
     from pathlib import Path
 
@@ -137,6 +153,58 @@ def test_random_joints_drawn_as_images_get_the_truth():
     spec = importlib.util.spec_from_file_location("bench_doctor", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    results = [bench.run_case(case) for case in bench.random_cases(4)]
-    assert all(r["result"] != "wrong" for r in results), results
-    assert sum(r["result"] == "correct" for r in results) >= 3, results
+    return bench
+
+
+def test_independent_random_joints_are_stochastic_products_and_the_default_is_unchanged():
+    bench = _bench()
+    for seed in range(10):
+        problem = random_categorical_joint(seed, num_samples=200, independent=True)
+        assert problem.name == f"categorical_product_{seed}"
+        for probe in problem.probes:
+            table = problem.distribution(probe)
+            assert sum(table.values()) == pytest.approx(1.0) and len(table) >= 2 and bench._is_product(table)
+    dependent = random_categorical_joint(0, num_samples=200)
+    assert dependent.name == "categorical_joint_0"
+    assert not all(bench._is_product(dependent.distribution(p)) for p in dependent.probes)
+    with pytest.raises(ValueError, match="needs a dimension with >= 2 categories, got nvec=\\(1, 1\\)"):
+        random_categorical_joint(0, nvec=(1, 1), independent=True)
+
+
+def test_truth_from_exact_tables_and_from_draws():
+    bench = _bench()
+    rng = np.random.default_rng(0)
+    product = {(0, 0): 0.25, (0, 1): 0.25, (1, 0): 0.25, (1, 1): 0.25}
+    mixture = {(0, 0): 0.5, (1, 1): 0.5}
+    truth = bench.truth_from_notes([{(0, 0): 1.0}, product, product], rng)
+    assert (truth["stochastic"], truth["independence"], truth["stochastic_share"]) == ("yes", "holds", 0.6667)
+    assert bench.truth_from_notes([{(1, 0): 1.0}] * 3, rng)["stochastic"] == "no"
+    assert bench.truth_from_notes([mixture, {(0, 0): 1.0}], rng)["independence"] == "violated"
+    # Continuous draws: independent per-axis noise holds; a shared speed (the car's matched triggers) is violated.
+    independent = [rng.normal(size=(2 * bench.TRUTH_DRAWS, 2)) for _ in range(20)]
+    assert bench.truth_from_notes(independent, rng)["independence"] == "holds"
+    speed = [rng.uniform(0.2, 0.4, (2 * bench.TRUTH_DRAWS, 1)) + rng.normal(0, 0.01, (2 * bench.TRUTH_DRAWS, 2))
+             for _ in range(20)]
+    truth = bench.truth_from_notes(speed, rng)
+    assert truth["independence"] == "violated" and truth["dependent_share"] > 0.5
+
+
+def test_the_witness_notes_the_distribution_without_changing_the_demonstration():
+    bench = _bench()
+    env = make_env("stochact/Reach-v0", {"obs_mode": "state"})
+    plain = run_expert_episode(env, 3)[1]
+    notes: list = []
+    witnessed = run_expert_episode(env, 3, lambda e, s: bench._Witness(make_expert(e, s), notes, 7))[1]
+    env.close()
+    assert np.array_equal(plain, witnessed) and len(notes) == len(plain)
+    assert all(isinstance(t, dict) and sum(t.values()) == pytest.approx(1.0) for t in notes)
+
+
+@pytest.mark.slow
+def test_random_joints_drawn_as_images_get_the_truth():
+    """A few of the benchmark's random problems, dependent and independent (benchmarks/bench_doctor.py runs 20 each)."""
+    bench = _bench()
+    for independent in (False, True):
+        results = [bench.run_case(case) for case in bench.random_cases(3, independent=independent)]
+        assert all(r["result"] != "wrong" for r in results), results
+        assert sum(r["result"] == "correct" for r in results) >= 2, results

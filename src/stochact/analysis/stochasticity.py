@@ -48,7 +48,11 @@ Method (every constant is a field of `AnalysisConfig`):
    deterministic) ones is dependent, so such a gain may be the model's confusion rather than the demonstrator's
    joint. That doubt needs neighbours that sometimes disagree: where they all but always took the same action
    (agreement at least 1 - `disagreement_threshold`), they resolve the situation better than the brief model, and
-   their "no" stands. A gap at or below zero is no proof of independence (a brief fit may miss the dependence).
+   their "no" stands. A gap at or below zero is no proof of independence (a brief fit may miss the dependence), but
+   a joint head that is worse on held-out episodes (the whole interval below zero) contradicts a dependence the
+   neighbours barely found: the answer is then "cannot tell". The shuffle null permutes each neighbourhood on its
+   own while neighbourhoods share samples, so it is narrower than the statistic's own spread and a small excess
+   passes it more often than `alpha`; the held-out likelihood has no such overlap.
 8. Three answers: "yes", "no", and "cannot tell" where an interval straddles its threshold, with the number of
    episodes that would likely settle it (an interval narrows as one over the square root of the episodes).
 """
@@ -348,6 +352,7 @@ def _answers(
     neighbourhood's: how often a neighbour from another episode took the centre's action."""
     threshold, margin = config.disagreement_threshold, config.gap_margin
     joint_matters = gap is not None and gap.low > margin
+    joint_loses = gap is not None and gap.high < 0
     # Neighbours that all but always took the centre's action resolve the situation better than the brief model
     # does: its gain is then its own confusion, and their "one action per state" stands.
     resolved = agreement >= 1 - threshold
@@ -370,6 +375,11 @@ def _answers(
         return stochastic, "not applicable", "; ".join(reasons)
     if stochastic == "no":
         independence: IndependenceAnswer = "holds"
+    elif dependent and stochastic == "yes" and joint_loses:
+        independence = "cannot tell"
+        reasons.append(f"the neighbours find dependence, but the joint head is worse than the independent one on "
+                       f"held-out episodes ([{gap.low:.3f}, {gap.high:.3f}] nats per sample): more episodes would tell "
+                       "a dependence the joint can use from the neighbours' noise")
     elif dependent and stochastic == "yes":
         independence = "violated"
     elif joint_matters and stochastic == "yes" and not dependent and interval[0] > threshold:

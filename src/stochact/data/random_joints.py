@@ -2,7 +2,9 @@
 
 - `random_categorical_joint`: a few one-hot observations, each with its own joint distribution over a MultiDiscrete
   action: 1 to `max_modes` distinct joint actions with Dirichlet weights. Where two modes differ in more than one
-  dimension, the product of the marginals puts mass on combinations outside the support.
+  dimension, the product of the marginals puts mass on combinations outside the support. With `independent=True`
+  each observation's joint is instead the product of its marginals (and stochastic), the case where an
+  independent-dimension head is exact.
 - `random_continuous_joint`: the same over a Box action in 2-D or 3-D: each observation's actions come from 1 to
   `max_modes` well-separated components, each a small Gaussian blob or a thin line segment.
 """
@@ -31,15 +33,18 @@ def random_categorical_joint(
     num_observations: int = 3,
     max_modes: int = 4,
     num_samples: int = 3000,
+    independent: bool = False,
 ) -> SyntheticProblem:
-    """A random p(a|o) over MultiDiscrete(nvec) for `num_observations` one-hot observations."""
+    """A random p(a|o) over MultiDiscrete(nvec) for `num_observations` one-hot observations.
+
+    `independent=True`: per observation, each dimension draws 1 to min(its size, `max_modes`) categories with
+    Dirichlet weights on its own (at least one dimension two or more, so every observation is stochastic) and the
+    joint is their product."""
+    if independent and max(nvec) < 2:
+        raise ValueError(f"an independent stochastic joint needs a dimension with >= 2 categories, got nvec={nvec}")
     rng = np.random.default_rng(seed)
-    joint = np.array(list(product(*[range(n) for n in nvec])))
-    tables: list[dict[tuple, float]] = []
-    for _ in range(num_observations):
-        modes = joint[rng.choice(len(joint), size=rng.integers(1, max_modes + 1), replace=False)]
-        weights = rng.dirichlet(np.ones(len(modes)))
-        tables.append({tuple(int(v) for v in mode): float(w) for mode, w in zip(modes, weights)})
+    tables = [_product_table(rng, nvec, max_modes) if independent else _mixture_table(rng, nvec, max_modes)
+              for _ in range(num_observations)]
 
     def lookup(o: np.ndarray) -> dict[tuple, float]:
         return tables[int(np.argmax(o))]
@@ -54,7 +59,7 @@ def random_categorical_joint(
 
     which, obs = _one_hot_observations(rng, num_observations, num_samples)
     return SyntheticProblem(
-        f"categorical_joint_{seed}",
+        f"categorical_{'product' if independent else 'joint'}_{seed}",
         spaces.Box(0.0, 1.0, (num_observations,), np.float32),
         spaces.MultiDiscrete(list(nvec)),
         Demonstrations(obs, draw(obs, rng)),
@@ -62,6 +67,28 @@ def random_categorical_joint(
         draw,
         lookup,
     )
+
+
+def _mixture_table(rng: np.random.Generator, nvec: tuple[int, ...], max_modes: int) -> dict[tuple, float]:
+    """1 to `max_modes` distinct joint actions with Dirichlet weights."""
+    joint = np.array(list(product(*[range(n) for n in nvec])))
+    modes = joint[rng.choice(len(joint), size=rng.integers(1, max_modes + 1), replace=False)]
+    weights = rng.dirichlet(np.ones(len(modes)))
+    return {tuple(int(v) for v in mode): float(w) for mode, w in zip(modes, weights)}
+
+
+def _product_table(rng: np.random.Generator, nvec: tuple[int, ...], max_modes: int) -> dict[tuple, float]:
+    """The product of one random marginal per dimension, at least one of them on two or more categories."""
+    wide = rng.choice(np.flatnonzero(np.array(nvec) >= 2))  # the dimension that is sure to vary
+    marginals = []
+    for d, n in enumerate(nvec):
+        fewest = 2 if d == wide else 1
+        values = rng.choice(n, size=rng.integers(fewest, min(n, max_modes) + 1), replace=False)
+        marginals.append(dict(zip((int(v) for v in values), rng.dirichlet(np.ones(len(values))))))
+    return {
+        key: float(math.prod(marginals[d][v] for d, v in enumerate(key)))
+        for key in product(*[sorted(m) for m in marginals])
+    }
 
 
 def independent_off_support(table: dict[tuple, float]) -> float:
