@@ -208,3 +208,17 @@ def test_random_joints_drawn_as_images_get_the_truth():
         results = [bench.run_case(case) for case in bench.random_cases(3, independent=independent)]
         assert all(r["result"] != "wrong" for r in results), results
         assert sum(r["result"] == "correct" for r in results) >= 2, results
+
+
+@pytest.mark.slow
+def test_every_task_from_pixels_and_from_state_gets_the_truth(tmp_path):
+    """Our five tasks with the reproduction's demonstration counts, from the camera and from state (the car's sensors
+    as they are and drawn as an image), against their demonstrators' distributions at the visited states: never a
+    confident wrong answer, and a "cannot tell" only where the observation shows nothing (DriveStraight's sensors
+    never light while it drives straight)."""
+    bench = _bench()
+    results = [bench.run_case(case) for case in bench.task_cases(tmp_path, names=set(bench.TASKS))]
+    assert len(results) == 10
+    assert all(r["result"] != "wrong" for r in results), results
+    undecided = {(r["case"], r["observation"]) for r in results if r["result"] != "correct"}
+    assert undecided <= {("DriveStraight", "image")}, results

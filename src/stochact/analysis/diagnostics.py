@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from stochact.analysis.stochasticity import observation_features
+from stochact.analysis.features import observation_features
 from stochact.data.demonstrations import Demonstrations
 
 NEGLIGIBLE_WEIGHT = 0.01

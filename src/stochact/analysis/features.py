@@ -58,6 +58,11 @@ def entries(observations: Observation, image_size: int) -> list[tuple[bool, np.n
     return out
 
 
+def observation_features(observations: Observation, image_size: int) -> np.ndarray:
+    """(N, F) float features: vectors flattened, images (N, H, W, C) block-averaged to image_size^2 x C."""
+    return np.concatenate([f for _, f in entries(observations, image_size)], axis=1)
+
+
 def standardise(features: np.ndarray) -> np.ndarray:
     """Each column to mean 0, std 1; constant columns dropped."""
     std = features.std(axis=0)

@@ -26,8 +26,9 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-import stochact
 from stochact.data.demonstrations import Demonstrations
+from stochact.model.policy import make_policy
+from stochact.training.loop import train
 
 
 @dataclass(frozen=True)
@@ -119,11 +120,11 @@ def _cross_fitted_scores(features, actions, action_space, folds, config: Likelih
             log_prob = np.empty(len(actions))
             for fold in range(config.folds):
                 fit, held = folds != fold, folds == fold
-                policy = stochact.make_policy(
+                policy = make_policy(
                     method, observation_space, action_space, seed=config.seed,
                     trunk_sizes=(config.hidden,), feature_dim=config.hidden, continuous="bins",
                 )
-                stochact.train(
+                train(
                     policy, Demonstrations(features[fit], actions[fit]), steps=config.steps,
                     batch_size=config.batch_size, seed=config.seed, progress=False,
                 )

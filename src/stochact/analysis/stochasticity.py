@@ -71,7 +71,7 @@ import numpy as np
 from gymnasium import spaces
 
 from stochact.analysis.advice import copycat_entries, recommendation
-from stochact.analysis.features import FeatureSpace, candidate_spaces, choose_space, entries, nearest_other_episode
+from stochact.analysis.features import FeatureSpace, candidate_spaces, choose_space, nearest_other_episode
 from stochact.analysis.likelihood_gap import LikelihoodGap, LikelihoodGapConfig, likelihood_gap
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.hdf5 import infer_action_space
@@ -427,11 +427,6 @@ def discretise_actions(
             codes[:, d] = np.clip(((column - low) / width).astype(np.int64), 0, bins - 1)
             sizes[d] = bins
     return codes, sizes
-
-
-def observation_features(observations: np.ndarray | dict[str, np.ndarray], image_size: int) -> np.ndarray:
-    """(N, F) float features: vectors flattened, images (N, H, W, C) block-averaged to image_size^2 x C."""
-    return np.concatenate([f for _, f in entries(observations, image_size)], axis=1)
 
 
 def neighbourhoods(
