@@ -10,6 +10,11 @@ Targets: autoregressive <= 1.3x independent at batch 1; image policy <= 5 ms at 
 copies of it.
 `latency_by_sampling_steps_ms` is the iterative heads' (diffusion, flow) batch-1 latency at 1, 5, 10 and 20 network
 evaluations, on the vector observation (target: <= 3 ms at 10 steps).
+`latency_batch1_by_memory_ms` and `train_samples_per_s_by_memory` are the cost of memory, for one method (the
+first of `--methods`, autoregressive by default) on each observation: observation history H = 1, 2, 4
+(`n_obs_steps`) and the recurrent encoder (`recurrent="gru"`, seq_length 4 and 10). Latency is one actor step
+(`policy.actor(1).act`), what a rollout pays per step: history re-encodes its H frames, the GRU encodes the new
+frame once and steps its T carried states. Training reads windows of 32-step episodes.
 
 The methods are timed interleaved, as `bench_distributed.py` alternates its runs: each round times every method once,
 for a block of calls, in a freshly shuffled order, and takes the block's median call; each figure is the median over
@@ -113,6 +118,36 @@ def sampling_steps_latency(args: argparse.Namespace, device: torch.device, rng: 
         )
 
 
+MEMORY = {"H1": {}, "H2": {"n_obs_steps": 2}, "H4": {"n_obs_steps": 4},
+          "gru4": {"recurrent": "gru", "seq_length": 4}, "gru10": {"recurrent": "gru", "seq_length": 10}}
+"""The memory options `memory_cost` times, by label."""
+MEMORY_METHOD = "autoregressive"
+
+
+def memory_cost(args: argparse.Namespace, device: torch.device, rng: np.random.Generator) -> None:
+    """Batch-1 actor-step latency and training throughput of each `MEMORY` option, all interleaved per figure."""
+    method = MEMORY_METHOD if MEMORY_METHOD in args.methods else args.methods[0]
+    act_space = ACTIONS["arm"]
+    for obs_name, obs_space in OBSERVATIONS.items():
+        one = batch_of(obs_space, 1, rng)
+        policies = {label: stochact.make_policy(method, obs_space, act_space, **options).to(device) for label, options in MEMORY.items()}
+        generator = torch.Generator(device).manual_seed(0)
+        actors = {label: policy.actor(1) for label, policy in policies.items()}
+        seconds = interleaved({label: lambda a=a: a.act(one, generator=generator) for label, a in actors.items()},
+                              args.rounds, args.repeats, rng)
+        demos = stochact.Demonstrations(batch_of(obs_space, 512, rng), batch_of(act_space, 512, rng))
+        episodes = np.repeat(np.arange(16), 32)
+        train_calls = {
+            label: lambda p=p: stochact.train(p, demos, steps=args.train_steps, batch_size=64, progress=False, episode_index=episodes)
+            for label, p in policies.items()
+        }
+        train_seconds = interleaved(train_calls, args.train_rounds, 1, rng, warm_up=False)
+        for label, options in MEMORY.items():
+            common = {"observation": obs_name, "action": "arm", "method": method, "memory": label, **options, "device": str(device)}
+            emit(figure="latency_batch1_by_memory_ms", **over_rounds([t * 1e3 for t in seconds[label]]), **common)
+            emit(figure="train_samples_per_s_by_memory", **over_rounds([args.train_steps * 64 / t for t in train_seconds[label]], 1), **common)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=10, help="Rounds of interleaved timing; figures are their medians.")
@@ -122,10 +157,14 @@ def main() -> None:
     parser.add_argument("--train-rounds", type=int, default=3, help="Rounds of interleaved training.")
     parser.add_argument("--methods", nargs="+", default=list(stochact.methods()), choices=stochact.methods())
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--memory-only", action="store_true", help="Time only the memory options (`memory_cost`).")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     device = torch.device(args.device)
+    if args.memory_only:
+        memory_cost(args, device, rng)
+        return
     for obs_name, obs_space in OBSERVATIONS.items():
         one, many = batch_of(obs_space, 1, rng), batch_of(obs_space, 256, rng)
         # Evaluation's fidelity pass: 64 draws for one observation, encoded once vs as 64 copies.
@@ -169,6 +208,7 @@ def main() -> None:
                     load_average_1min=round(os.getloadavg()[0], 2), torch=torch.__version__,
                 )
     sampling_steps_latency(args, device, rng)
+    memory_cost(args, device, rng)
 
 
 if __name__ == "__main__":

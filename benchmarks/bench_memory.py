@@ -1,16 +1,22 @@
-"""Memory options on our tasks: observation history (`n_obs_steps`) and the variational head's per-episode latent
-(`latent_resample="episode"`), against the same heads without them. JSON lines, one per measurement.
+"""Memory options on our tasks: observation history (`n_obs_steps`), the recurrent encoder (`recurrent="gru"`) and the
+variational head's per-episode latent (`latent_resample="episode"`), against the same heads without them. JSON lines, one per measurement.
 
     python benchmarks/bench_memory.py --part cue      # the delayed-cue task: every head with H = 1 and H = delay + 1
     python benchmarks/bench_memory.py --part drive    # DriveStraight's styles, 3 seeds x 50 episodes per variant
     python benchmarks/bench_memory.py --part cost     # batch-1 latency and training samples/s for H = 1, 2, 4
+    python benchmarks/bench_memory.py --part state    # how a GRU's state is carried at rollout, on chained cues
 
 `cue` trains each head on `stochact.data.delayed_cue` (the answer depends on a cue shown `delay` steps before)
 and scores fresh episodes through `policy.actor`. `drive` runs reproduction cells (`stochact.experiments.reproduce`: the same
 10 demonstrations per seed, 5000 steps, 50 evaluation episodes) with each variant's options added, and puts each
 style's share of the successes beside its share of the demonstrations (the dataset's episode modes); a variant
-reproduces the styles when every share is within 0.10 of the demonstrations'. `cost` times the Reach-from-state
-policy (the reproduction's network) for each H on one thread.
+reproduces the styles when every share is within 0.10 of the demonstrations'. Each cell also gives its mean mode
+switches per episode beside the demonstrator's (`stochact eval`'s per-step modes). `cost` times the Reach-from-state
+policy (the reproduction's network) for each H on one thread. `state` trains a GRU policy on delayed-cue windows
+(T = delay + 1) and rolls it out on one long episode of chained cues (a blank step between sub-tasks, so that
+they do not line up with multiples of T), scoring each answer under four ways of carrying the GRU's state: the
+window rerun every step (what training saw), stochact's T staggered states (`stochact.model.recurrent`), one state
+from the episode's start, and one state reset every T steps (robomimic's BC-RNN rollout).
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ DRIVE_VARIANTS = {
     "one-step": {},
     "history4": {"n_obs_steps": 4},
     "episode-latent": {"latent_resample": "episode"},
+    "gru10": {"recurrent": "gru", "seq_length": 10},
 }
 """Options each DriveStraight variant adds to the reproduction cell's (the latent only for the variational head)."""
 TOLERANCE = 0.10
@@ -71,6 +78,8 @@ def run_drive_cell(out: str, cell) -> dict:
     return {"task": cell.task, "method": cell.method, "seed": cell.seed, "successes": record["successes"],
             "episodes": record["episodes"], "success_rate": record["success_rate"], "modes": record["modes"],
             "demonstration_modes": demonstration_mode_counts(e.mode for e in info.episodes),
+            "mode_switches": record.get("mode_switches_mean"),
+            "demonstrator_mode_switches": record.get("demonstrator_mode_switches_mean"),
             "train_s": round(record["train_seconds"], 1)}
 
 
@@ -173,13 +182,61 @@ def cost(methods: list[str], repeats: int) -> list[dict]:
     return records
 
 
+STATE_STRATEGIES = ("window", "staggered", "carried", "reset-every-T")
+
+
+def state(methods: list[str], delay: int, steps: int, subtasks: int = 6) -> list[dict]:
+    import torch
+
+    import stochact
+    from stochact.data.delayed_cue import answers, delayed_cue
+    from stochact.model.recurrent import CarriedContext
+
+    length, period, episodes = delay + 1, delay + 2, 200
+    cues = np.random.default_rng(1).choice([-1.0, 1.0], size=(episodes, subtasks)).astype(np.float32)
+    observations = np.zeros((subtasks * period, episodes, 2), np.float32)  # (steps, E, obs)
+    due = [k * period + delay for k in range(subtasks)]
+    for k in range(subtasks):
+        observations[k * period, :, 0], observations[due[k], :, 1] = cues[:, k], 1.0
+    records = []
+    for method in methods:
+        task = delayed_cue(seed=0, delay=delay, episodes=episodes)
+        policy = stochact.make_policy(method, task.observation_space, task.action_space, seed=0, recurrent="gru",
+                                      seq_length=length, trunk_sizes=(32,), feature_dim=16, recurrent_hidden=16)
+        stochact.train(policy, task.demonstrations, steps=steps, batch_size=64, progress=False, episode_index=task.episode_index)
+        encoder = policy.encoder
+        for strategy in STATE_STRATEGIES:
+            generator, carried = torch.Generator().manual_seed(0), CarriedContext(encoder, episodes)
+            hidden, right = torch.zeros(episodes, encoder.context.hidden_size), []
+            with torch.inference_mode():
+                for t, frame in enumerate(observations):
+                    if strategy == "window":
+                        window = observations[np.maximum(np.arange(t - length + 1, t + 1), 0)].swapaxes(0, 1)
+                        features = encoder(policy.observation_tensors(window))
+                    elif strategy == "staggered":
+                        features = carried.features(policy.frame_tensors(frame))
+                    else:
+                        if strategy == "reset-every-T" and t % length == 0:
+                            hidden = torch.zeros_like(hidden)
+                        hidden = encoder.context.step(encoder.frame_inputs(policy.frame_tensors(frame)), hidden)
+                        features = encoder.trunk(hidden)
+                    action = policy.to_model_chunks(policy.head.sample(features, generator))[:, 0, 0]
+                    if t in due:
+                        right.append(float(np.mean(action == answers(cues[:, due.index(t)]))))
+            records.append({"part": "state", "method": method, "strategy": strategy, "seq_length": length, "delay": delay,
+                            "subtasks": subtasks, "steps": steps, "success_per_subtask": [round(r, 3) for r in right],
+                            "success_rate": round(float(np.mean(right)), 3)})
+            print(json.dumps(records[-1]), flush=True)
+    return records
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=("cue", "drive", "cost"), required=True)
+    parser.add_argument("--part", choices=("cue", "drive", "cost", "state"), required=True)
     parser.add_argument("--methods", default=None, help=f"Comma-separated heads (cue default: {CUE_METHODS}).")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--delay", type=int, default=3, help="cue: steps between the cue and the answer.")
-    parser.add_argument("--steps", type=int, default=1000, help="cue: training steps.")
+    parser.add_argument("--steps", type=int, default=1000, help="cue, state: training steps.")
     parser.add_argument("--repeats", type=int, default=300, help="cost: timed actor steps per policy.")
     parser.add_argument("--variants", default=",".join(DRIVE_VARIANTS), help=f"drive: some of {', '.join(DRIVE_VARIANTS)}.")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -190,6 +247,8 @@ def main() -> None:
     elif args.part == "drive":
         records = drive((args.methods or "autoregressive,variational,joint").split(","), args.seeds, args.workers,
                         args.variants.split(","))
+    elif args.part == "state":
+        records = state((args.methods or "joint,variational,autoregressive").split(","), args.delay, args.steps)
     else:
         records = cost((args.methods or "independent,variational").split(","), args.repeats)
     if args.out is not None:

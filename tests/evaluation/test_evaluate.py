@@ -180,3 +180,51 @@ def test_mode_shares_of_successes_sit_beside_the_demonstrations():
     assert result.demonstration_mode_shares == {"slow": 0.25, "fast": 0.75}
     assert result.mode_shares is None or abs(sum(result.mode_shares.values()) - 1) < 1e-9
     assert EvalResult.from_dict(result.to_dict()).demonstration_mode_shares == {"slow": 0.25, "fast": 0.75}
+
+
+class SpeedPolicy:
+    """Drives DriveStraight straight on its car's matched duties at one speed (m/s), or alternating between
+    speeds every `hold` steps (a driver that changes style mid-episode); its actor counts each slot's steps."""
+
+    method = "scripted"
+
+    def __init__(self, speeds, hold=8):
+        env = gymnasium.make("stochact/DriveStraight-v0")
+        self.observation_space, self.action_space = env.observation_space, env.action_space
+        params = env.unwrapped.car.params
+        self.duties = np.array([[params.left.pwm(np.array(s)), params.right.pwm(np.array(s))] for s in speeds], np.float32)
+        self.hold = hold
+
+    def actor(self, num_envs):
+        policy, steps = self, np.zeros(num_envs, dtype=np.int64)
+
+        class Actor:
+            def reset(self, slot):
+                steps[slot] = 0
+
+            def act(self, observations, generator=None):
+                duties = policy.duties[(steps // policy.hold) % len(policy.duties)]  # (num_envs, 2)
+                steps[:] += 1
+                return duties
+
+        return Actor()
+
+
+def test_mode_switches_per_episode_sit_beside_the_demonstrators():
+    """A driver that holds one speed keeps a style; one alternating between slow and fast speeds switches
+    several times; the demonstrator, driving each episode at one speed, rarely switches."""
+    env = gymnasium.make("stochact/DriveStraight-v0")
+    _, info = env.reset(seed=0)
+    assert info["step_mode"] is None and info["mode_switches"] == 0
+    run = dict(episodes=3, num_envs=1, fidelity=None, diagnostics=None, demonstrator_episodes=5)
+    steady = evaluate(SpeedPolicy([0.3]), "stochact/DriveStraight-v0", **run)
+    hopping = evaluate(SpeedPolicy([0.2, 0.4]), "stochact/DriveStraight-v0", **run)
+    assert steady.mode_switches_mean <= 1 and hopping.mode_switches_mean >= steady.mode_switches_mean + 2, (
+        steady.mode_switches_mean, hopping.mode_switches_mean)
+    assert [r.mode_switches for r in hopping.records] and all(r.mode_switches >= 0 for r in hopping.records)
+    assert steady.demonstrator_mode_switches_mean == hopping.demonstrator_mode_switches_mean < 2
+    assert "mode switches per episode" in hopping.summary() and "demonstrator" in hopping.summary()
+    assert EvalResult.from_dict(hopping.to_dict()).mode_switches_mean == hopping.mode_switches_mean
+    grid = evaluate(ScriptedGridPolicy(), GRID, {}, 2, num_envs=1, expert_fn=make_grid_expert, fidelity=None)
+    assert grid.mode_switches_mean is None and grid.demonstrator_mode_switches_mean is None
+    assert "mode switches" not in grid.summary()

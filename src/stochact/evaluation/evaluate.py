@@ -23,12 +23,12 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-import stochact
 from stochact.training import distributed
 from stochact.analysis.diagnostics import DiagnosticsConfig, DiagnosticsResult, MixtureCollapse, diagnose
 from stochact.analysis.fidelity import continuous_off_support_rate, energy_distance, off_support_rate, total_variation
 from stochact.data.demonstrations import Demonstrations
-from stochact.data.collect import env_action, expert_seed, make_env
+from stochact.data.collect import env_action, expert_seed, make_env, run_expert_episode
+from stochact.experts import make_expert
 from stochact.experts.base import Expert
 from stochact.outputs import write_bytes, write_text
 from stochact.evaluation.rollout import EpisodeRecord, SamplingPolicy, make_actor, run_episodes
@@ -131,6 +131,13 @@ class EvalResult:
     demonstration_mode_shares: dict[str, float] | None = None
     """The same over the demonstrations' episodes (`evaluate`'s `demonstration_modes`), to compare with
     `mode_shares`: a policy that keeps the demonstrators' styles matches them; None when not given."""
+    mode_switches_mean: float | None = None
+    """Mean over episodes of how often the env's per-step mode changed (`info["mode_switches"]` at the episode's
+    end): a policy that keeps one style per episode switches as rarely as its demonstrator; None where the env
+    reports no per-step mode."""
+    demonstrator_mode_switches_mean: float | None = None
+    """The same for the task's demonstrator on the first episodes' seeds (`demonstrator_mode_switches`); None
+    without a demonstrator or a per-step mode."""
     diagnostics: DiagnosticsResult | None = None
     """Mixture collapse and off-support actions on visited states, when the demonstrations were given."""
     records: list[EpisodeRecord] = field(default_factory=list)
@@ -198,6 +205,10 @@ class EvalResult:
             shares = ", ".join(f"{k} {v:.0%} (demonstrations {self.demonstration_mode_shares.get(k, 0.0):.0%})"
                                for k, v in self.mode_shares.items())
             lines.append(f"mode shares of successes: {shares}")
+        if self.mode_switches_mean is not None:
+            demonstrator = self.demonstrator_mode_switches_mean
+            versus = "demonstrator not measured" if demonstrator is None else f"demonstrator {demonstrator:.2f}"
+            lines.append(f"mode switches per episode {self.mode_switches_mean:.2f} ({versus})")
         if self.fidelity is not None:
             f = self.fidelity
             off = f", off-support {f.off_support_rate:.1%}" if f.off_support_rate is not None else ""
@@ -284,9 +295,10 @@ def evaluate(
     demonstrations: Demonstrations | None = None,
     diagnostics: DiagnosticsConfig | None = DiagnosticsConfig(),
     video_episodes: int = 2,
-    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
+    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = make_expert,
     progress: bool = False,
     demonstration_modes: Mapping[str, int] | None = None,
+    demonstrator_episodes: int = 20,
 ) -> EvalResult:
     """Roll `policy` out for `episodes` episodes of `env_name` (a Gymnasium id, possibly `module:EnvId`).
 
@@ -297,7 +309,9 @@ def evaluate(
     `demonstrations`, a `diagnostics` pass reports mixture collapse and the share of sampled actions off
     the demonstrated support on the states the policy visits. `video` (.gif or
     .mp4) records the first `video_episodes` episodes of a separate single-env pass. `demonstration_modes` (the
-    demonstrations' episodes per mode, `demonstration_mode_counts`) puts their shares beside the policy's.
+    demonstrations' episodes per mode, `demonstration_mode_counts`) puts their shares beside the policy's. Where
+    the env reports a per-step mode, the policy's mode switches per episode are put beside its demonstrator's,
+    measured on `demonstrator_episodes` episodes (seeds seed, seed + 1, ...; the datasets keep no per-step mode).
 
     Under torchrun the episodes are split between the processes, each with `num_envs` envs (default: its
     share of the cores), and every process returns all of them; the fidelity, diagnostics and video passes
@@ -345,6 +359,10 @@ def evaluate(
     main = distributed.is_main()
     if fidelity is not None and main:
         fidelity_result = measure_fidelity(policy, env_name, make_kwargs, seed, fidelity, expert_fn)
+    switches = [r.mode_switches for r in records if r.mode_switches is not None]
+    demonstrator_switches = None
+    if switches and main and demonstrator_episodes > 0:
+        demonstrator_switches = demonstrator_mode_switches(env_name, make_kwargs, seed, demonstrator_episodes, expert_fn)
     diagnostics_result = None
     if diagnostics is not None and demonstrations is not None and main:
         diagnostics_result = diagnose(policy, env_name, make_kwargs, demonstrations, seed, diagnostics)
@@ -379,6 +397,8 @@ def evaluate(
         fidelity=fidelity_result,
         mode_shares=mode_shares({mode: modes.get(mode, 0) for mode in known_modes} | dict(modes)),
         demonstration_mode_shares=mode_shares(dict(demonstration_modes)) if demonstration_modes is not None else None,
+        mode_switches_mean=float(np.mean(switches)) if switches else None,
+        demonstrator_mode_switches_mean=demonstrator_switches,
         diagnostics=diagnostics_result,
         records=records,
     )
@@ -464,6 +484,26 @@ def _draws(policy: SamplingPolicy, obs: Any, n: int, generator: torch.Generator)
     return np.asarray(actions).reshape(n, -1)
 
 
+def demonstrator_mode_switches(
+    env_name: str,
+    env_kwargs: Mapping[str, Any],
+    seed: int,
+    episodes: int,
+    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = make_expert,
+) -> float | None:
+    """Mean mode switches per episode (`info["mode_switches"]`) of the task's demonstrator over `episodes`
+    episodes seeded seed, seed + 1, ...; None when the task has no demonstrator or reports no per-step mode."""
+    env = make_env(env_name, env_kwargs)
+    try:
+        if not has_demonstrator(env, expert_fn):
+            return None
+        counts = [run_expert_episode(env, seed + i, expert_fn)[3].get("mode_switches") for i in range(episodes)]
+    finally:
+        env.close()
+    counts = [int(count) for count in counts if count is not None]
+    return float(np.mean(counts)) if counts else None
+
+
 def has_demonstrator(env: gymnasium.Env, expert_fn: Callable[[gymnasium.Env, int | None], Expert]) -> bool:
     """Whether `expert_fn` has a demonstrator for `env`'s task (stochact's own answer where it has none); a
     demonstrator that exists but refuses `expert_fn`'s settings (an unknown name) raises its ValueError, so that a
@@ -472,7 +512,7 @@ def has_demonstrator(env: gymnasium.Env, expert_fn: Callable[[gymnasium.Env, int
         expert_fn(env, None)
     except ValueError:
         try:
-            stochact.make_expert(env)
+            make_expert(env)
         except ValueError:
             return False
         raise
@@ -485,7 +525,7 @@ def measure_fidelity(
     env_kwargs: Mapping[str, Any],
     seed: int,
     config: FidelityConfig,
-    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = stochact.make_expert,
+    expert_fn: Callable[[gymnasium.Env, int | None], Expert] = make_expert,
 ) -> FidelityResult | None:
     """At each state the policy visits (first `config.max_states` of `config.episodes` rollouts), compare
     `config.samples` policy draws with the demonstrator: TV and off-support against its exact

@@ -81,6 +81,9 @@ class EpisodeRecord:
     """The step from which the counted success holds (`stochact.evaluation.success.Judgement`); None without success."""
     episode_return: float | None = None
     """Sum of the episode's rewards."""
+    mode_switches: int | None = None
+    """How often the env's per-step mode changed in the episode (info["mode_switches"] at its end); None where the
+    env reports none."""
 
 
 def run_episodes(
@@ -138,6 +141,7 @@ def run_episodes(
                         path=paths[j] or None,
                         success_step=judgement.success_step,
                         episode_return=round(float(returns[j]), 6),
+                        mode_switches=_info_at(infos, "mode_switches", j),
                     )
                     bar.update(1)
                     slot_episode[j] = next_episode if next_episode < episodes else -1

@@ -2,7 +2,9 @@
 
 Success rates pool every evaluation episode of a (task, method) over its seeds, with a 95% Wilson interval; the
 per-seed rates show the spread between training runs. Completion times (line following) are the mean over
-successful episodes with a normal-approximation 95% interval of that mean.
+successful episodes with a normal-approximation 95% interval of that mean. For tasks whose demonstrators drive in
+styles (modes), each style's share of the successes sits beside its share of the demonstrations, and where the env
+reports a mode per step, the mode switches per episode beside the demonstrator's.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from stochact.evaluation.evaluate import mode_entropy, wilson_interval  # noqa: E402
+from stochact.evaluation.evaluate import mode_entropy, mode_shares, wilson_interval  # noqa: E402
 from stochact.outputs import save_figure, write_text  # noqa: E402
 
 MODE_COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
@@ -58,8 +60,25 @@ def aggregate(cells: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]
             "fidelity": float(np.mean([f["mean"] for f in fidelity])) if fidelity else None,
             "off_support": float(np.mean([f["off_support_rate"] for f in fidelity])) if fidelity and fidelity[0]["off_support_rate"] is not None else None,
             "train_seconds": float(np.mean([r["train_seconds"] for r in results])),
+            **_style_figures(results, records, known_modes),
         }
     return table
+
+
+def _style_figures(results: list[dict[str, Any]], records: list[dict[str, Any]], known_modes: tuple[str, ...]) -> dict[str, Any]:
+    """Mode shares of the successes pooled over seeds, the demonstrations' (the mean of each seed's dataset),
+    and mean mode switches per episode, the policy's over all its episodes and the demonstrator's; None where
+    the results hold none."""
+    counts = {m: sum(r["modes"].get(m, 0) for r in results) for m in known_modes}
+    demonstrated = [r["demonstration_mode_shares"] for r in results if r.get("demonstration_mode_shares")]
+    switches = [rec["mode_switches"] for rec in records if rec.get("mode_switches") is not None]
+    demonstrator = [r["demonstrator_mode_switches_mean"] for r in results if r.get("demonstrator_mode_switches_mean") is not None]
+    return {
+        "mode_shares": mode_shares(counts),
+        "demonstration_mode_shares": {m: float(np.mean([d.get(m, 0.0) for d in demonstrated])) for m in known_modes} if demonstrated else None,
+        "mode_switches": float(np.mean(switches)) if switches else None,
+        "demonstrator_mode_switches": float(np.mean(demonstrator)) if demonstrator else None,
+    }
 
 
 def _pct(value: float | None) -> str:
@@ -174,6 +193,7 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, Any],
     ]
     for task, methods_of_task in table.items():
         lines += _diagnostics_rows(task, methods_of_task)
+    lines += _style_rows(table)
     lines += ["", "## Are the demonstrations stochastic? (`stochact analyze` on the seed-0 demonstrations)", ""]
     for task, analysis in results["analysis"].items():
         lines.append(f"- **{task}**: {analysis['verdict']}")
@@ -183,11 +203,73 @@ def markdown(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, Any],
         "",
         "- `success.png`: success rate per task and method with 95% intervals; the paper's figure as a black marker.",
         "- `paths_<task>.png`: evaluation paths of seed 0, coloured by the mode each rollout followed.",
+        "- `modes.png`: each style's share of the successes per method beside the demonstrations' (tasks with styles).",
         "- `analysis/<task>/`: per-dimension histograms of the demonstrated actions (for DriveStraight, the paper's "
         "left and right PWM histograms).",
         "",
     ]
     return "\n".join(lines)
+
+
+def _style_rows(table: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    """The styles section: per task with modes, each method's share of successes per mode beside the
+    demonstrations', and mode switches per episode beside the demonstrator's where the env reports them."""
+    styled = {task: methods for task, methods in table.items() if any(f["modes"] for f in methods.values())}
+    if not styled:
+        return []
+    lines = [
+        "",
+        "## Styles: mode shares of successes and mode switches",
+        "",
+        "Each mode's share of the successful rollouts, with the demonstrations' share in parentheses: a policy that "
+        "reproduces the demonstrators' styles matches them. Switches: how often the per-step mode changed per "
+        "episode, the demonstrator's in parentheses (— where the env reports no per-step mode).",
+        "",
+        "| Task | Method | Share of successes per mode (demonstrations) | Mode switches per episode (demonstrator) |",
+        "|---|---|---|---|",
+    ]
+    for task, methods in styled.items():
+        for method, f in methods.items():
+            shares, demonstrated = f.get("mode_shares"), f.get("demonstration_mode_shares")
+            cells = []
+            for mode in f["modes"]:
+                ours = _pct(shares[mode]) if shares else "—"
+                cells.append(f"{mode} {ours} ({_pct(demonstrated.get(mode)) if demonstrated else '—'})")
+            switches = f.get("mode_switches")
+            demonstrator = f.get("demonstrator_mode_switches")
+            switch_cell = "—" if switches is None else f"{_num(switches)} ({_num(demonstrator)})"
+            lines.append(f"| {task} | {method} | {', '.join(cells)} | {switch_cell} |")
+    return lines
+
+
+def plot_mode_shares(table: dict[str, dict[str, dict[str, Any]]], path: Path) -> bool:
+    """Stacked bars per task: each method's share of successes per mode, and the demonstrations' as the first
+    bar where known; False (nothing written) when no task has modes."""
+    styled = {task: methods for task, methods in table.items() if any(f["modes"] for f in methods.values())}
+    if not styled:
+        return False
+    fig, axes = plt.subplots(1, len(styled), figsize=(1.2 + 2.8 * len(styled), 3.4), squeeze=False)
+    for ax, (task, methods) in zip(axes[0], styled.items()):
+        modes = list(next(iter(methods.values()))["modes"])
+        demonstrated = next((f["demonstration_mode_shares"] for f in methods.values() if f.get("demonstration_mode_shares")), None)
+        bars = ([("demonstrations", demonstrated)] if demonstrated else []) + [(m, f.get("mode_shares")) for m, f in methods.items()]
+        for x, (label, shares) in enumerate(bars):
+            bottom = 0.0
+            for i, mode in enumerate(modes):
+                share = shares.get(mode, 0.0) if shares else 0.0
+                ax.bar(x, share, 0.7, bottom=bottom, color=MODE_COLOURS[i % len(MODE_COLOURS)], edgecolor="white" if label != "demonstrations" else "black")
+                bottom += share
+        ax.set_xticks(range(len(bars)), [label for label, _ in bars], rotation=45, ha="right", fontsize=8)
+        ax.set_ylim(0, 1.0)
+        ax.set_title(task, fontsize=9)
+        handles = [plt.Rectangle((0, 0), 1, 1, color=MODE_COLOURS[i % len(MODE_COLOURS)], label=mode) for i, mode in enumerate(modes)]
+        ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    axes[0][0].set_ylabel("share of successes")
+    fig.suptitle("Styles of the successful rollouts (no bar: no successes)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return True
 
 
 def plot_success(table: dict[str, dict[str, dict[str, Any]]], tasks: dict[str, Any], path: Path) -> None:
@@ -257,6 +339,7 @@ def write_report(out: Path, results: dict[str, Any], tasks: dict[str, Any]) -> s
     text = markdown(table, tasks, results)
     write_text(out / "report.md", text)
     plot_success(table, tasks, out / "success.png")
+    plot_mode_shares(table, out / "modes.png")
     for task in table:
         plot_paths(results["cells"], task, out / f"paths_{task}.png")
     # Every figure, without the per-step paths (tens of MB; each cell's eval.json keeps them).

@@ -13,16 +13,43 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
+from torch import nn
 
 from stochact.model.history import ObservationHistory, episode_bounds
+from stochact.model.recurrent import CarriedContext
+from stochact.model.spaces import ActionSpec, Observation
 
-if TYPE_CHECKING:
-    from stochact.model.policy import Policy
-    from stochact.model.spaces import Observation
+
+class ChunkedPolicy(Protocol):
+    """What `ChunkActor` needs of the policy it runs (`stochact.model.policy.Policy` is one): its settings, its encoder
+    and head, and its stateless draws."""
+
+    config: Any
+    action_spec: ActionSpec
+    encoder: nn.Module
+    head: nn.Module
+
+    @property
+    def n_obs_steps(self) -> int: ...
+
+    @property
+    def keeps_episode_latent(self) -> bool: ...
+
+    def frame_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]: ...
+
+    def to_model_chunks(self, values: torch.Tensor) -> np.ndarray: ...
+
+    def sample(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray: ...
+
+    def draw_chunks(
+        self, observations: Observation, generator: torch.Generator | None = None, latent: torch.Tensor | None = None
+    ) -> np.ndarray: ...
+
+    def draw_latent(self, observations: Observation, generator: torch.Generator | None = None) -> torch.Tensor: ...
 
 
 @dataclass
@@ -102,10 +129,12 @@ class ChunkActor:
     For chunk_size 1 every slot draws every step, so the actions are exactly `policy.sample`'s. A policy that reads
     H > 1 observations (`EncoderConfig.n_obs_steps`) gets each slot's last H (`stochact.model.history`), kept every step
     whether or not the slot draws. A head that keeps one latent per episode (`Policy.keeps_episode_latent`) gets
-    each slot's, drawn at the slot's first step after a reset.
+    each slot's, drawn at the slot's first step after a reset. A recurrent encoder (`EncoderConfig.recurrent`)
+    carries each slot's hidden states from step to step instead (`stochact.model.recurrent.CarriedContext`),
+    restarted at the slot's reset.
     """
 
-    def __init__(self, policy: Policy, num_envs: int):
+    def __init__(self, policy: ChunkedPolicy, num_envs: int):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.policy = policy
@@ -113,7 +142,10 @@ class ChunkActor:
         self.num_envs = num_envs
         self._categorical = policy.action_spec.categorical_mask
         self._chunks: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(num_envs)]  # per slot: (age, (H, D))
-        self._history = ObservationHistory(policy.n_obs_steps, num_envs) if policy.n_obs_steps > 1 else None
+        # A recurrent encoder carries its own state per slot (`stochact.model.recurrent`); history keeps windows.
+        recurrent = policy.encoder.context is not None
+        self._context = CarriedContext(policy.encoder, num_envs) if recurrent else None
+        self._history = ObservationHistory(policy.n_obs_steps, num_envs) if policy.n_obs_steps > 1 and not recurrent else None
         # A head that keeps one latent per episode (`Policy.keeps_episode_latent`) draws it at each slot's first step.
         self._latents: list[torch.Tensor | None] | None = [None] * num_envs if policy.keeps_episode_latent else None
 
@@ -121,6 +153,8 @@ class ChunkActor:
         """Forget `slot`'s pending actions and observations: its env starts a new episode, so its next `act` draws a
         fresh chunk from that episode's first observation."""
         self._chunks[slot] = []
+        if self._context is not None:
+            self._context.reset(slot)
         if self._history is not None:
             self._history.reset(slot)
         if self._latents is not None:
@@ -130,16 +164,16 @@ class ChunkActor:
         """One action per slot for the batch of `num_envs` observations, in the action space's dtype and layout."""
         if (size := _batch_size(observations)) != self.num_envs:
             raise ValueError(f"the actor acts in {self.num_envs} env slots but got {size} observations")
-        if self._history is not None:
-            observations = self._history.push(observations)  # (num_envs, H, *obs)
+        if self._context is not None:  # every slot's state steps, whether or not the slot draws
+            inputs: Any = self._context.features(self.policy.frame_tensors(observations))  # (num_envs, F)
+        elif self._history is not None:
+            inputs = self._history.push(observations)  # (num_envs, H, *obs)
+        else:
+            inputs = observations
         every = self.config.steps_per_chunk
         due = [slot for slot, chunks in enumerate(self._chunks) if not chunks or chunks[-1][0] >= every]
         if due:
-            subset = observations if len(due) == self.num_envs else _rows(observations, due)
-            if self._latents is None:
-                drawn = self.policy.draw_chunks(subset, generator)  # (len(due), H, D), model layout
-            else:
-                drawn = self.policy.draw_chunks(subset, generator, latent=self._episode_latents(due, subset, generator))
+            drawn = self._draw(inputs if len(due) == self.num_envs else _rows(inputs, due), due, generator)
             for slot, chunk in zip(due, drawn):
                 kept = self._live(slot) if self.config.temporal_ensemble is not None else []
                 self._chunks[slot] = [*kept, (0, chunk)]
@@ -147,14 +181,23 @@ class ChunkActor:
         self._chunks = [[(age + 1, chunk) for age, chunk in chunks] for chunks in self._chunks]
         return self.policy.action_spec.from_model(actions)
 
-    def _episode_latents(self, due: list[int], observations: Observation, generator: torch.Generator | None) -> torch.Tensor:
-        """The kept latents of slots `due` (whose observations these are), drawn for slots starting an episode."""
-        fresh = [i for i, slot in enumerate(due) if self._latents[slot] is None]
-        if fresh:
-            drawn = self.policy.draw_latent(_rows(observations, fresh), generator)
-            for i, latent in zip(fresh, drawn):
-                self._latents[due[i]] = latent
-        return torch.stack([self._latents[slot] for slot in due])
+    @torch.inference_mode()
+    def _draw(self, inputs: Any, due: list[int], generator: torch.Generator | None) -> np.ndarray:
+        """Chunks (len(due), H, D), model layout, for slots `due` from their observations (windows of them), or from
+        their features when a recurrent encoder's state is carried: those go to the head directly, as encoding the
+        observations again would start the GRU afresh."""
+        policy, latent = self.policy, None
+        if self._latents is not None:
+            fresh = [i for i, slot in enumerate(due) if self._latents[slot] is None]
+            if fresh:
+                draw_latent = policy.draw_latent if self._context is None else policy.head.draw_latent
+                for i, drawn in zip(fresh, draw_latent(_rows(inputs, fresh), generator)):
+                    self._latents[due[i]] = drawn
+            latent = torch.stack([self._latents[slot] for slot in due])
+        extra = {} if latent is None else {"latent": latent}  # only the heads that keep a latent take one
+        if self._context is None:
+            return policy.draw_chunks(inputs, generator, **extra)
+        return policy.to_model_chunks(policy.head.sample(inputs, generator, **extra))
 
     def _live(self, slot: int) -> list[tuple[int, np.ndarray]]:
         """`slot`'s chunks that still cover the current step (age < H), oldest first."""
@@ -179,7 +222,9 @@ def _batch_size(observations: Any) -> int:
 
 
 def _rows(observations: Any, rows: list[int]) -> Any:
-    """The observations of env slots `rows`, from a batch (array or dict of arrays)."""
+    """The observations (or features) of env slots `rows`, from a batch (array, tensor or dict of arrays)."""
+    if isinstance(observations, torch.Tensor):
+        return observations[torch.as_tensor(rows, device=observations.device)]
     if isinstance(observations, dict):
         return {key: np.asarray(value)[rows] for key, value in observations.items()}
     return np.asarray(observations)[rows]

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from stochact.model.recurrent import GruContext
 from stochact.model.spaces import ObservationSpec
 
 
@@ -81,6 +82,15 @@ class EncoderConfig:
     """H: observations the encoder reads, the current one and the H - 1 before it (`stochact.model.history`), for a
     demonstrator that is not Markov in the observation. Each is encoded as one observation is (images through the
     same CNN), and the trunk reads all H side by side. 1: the current observation only."""
+    recurrent: Literal["gru"] | None = None
+    """"gru": a GRU reads the last `seq_length` observations' inputs in order, and the trunk its last hidden state
+    (`stochact.model.recurrent`, robomimic's BC-RNN); its state is carried across steps at rollout. None: no
+    recurrence."""
+    seq_length: int | None = None
+    """T of the recurrent encoder: the observations it reads (the training window, which also sets `n_obs_steps`).
+    None: 10, robomimic's BC-RNN horizon. Only with `recurrent`."""
+    recurrent_hidden: int = 128
+    """Width of the recurrent encoder's hidden state."""
 
     def __post_init__(self) -> None:
         self.trunk_sizes = layer_sizes("trunk_sizes", self.trunk_sizes, allow_empty=True)
@@ -102,10 +112,35 @@ class EncoderConfig:
         if not isinstance(self.n_obs_steps, numbers.Integral) or isinstance(self.n_obs_steps, bool) or self.n_obs_steps < 1:
             raise ValueError(f"n_obs_steps must be a whole number >= 1 (1: the current observation only), got {self.n_obs_steps!r}")
         self.n_obs_steps = int(self.n_obs_steps)
+        self._check_recurrent()
         self.ignore = tuple(str(entry) for entry in self.ignore)
         for entry in self.ignore:
             if IGNORE_ENTRY.fullmatch(entry) is None:
                 raise ValueError(f"ignore entry {entry!r} is not 'key', 'key[start:stop]' or '[start:stop]'")
+
+    def _check_recurrent(self) -> None:
+        """The recurrent options; a recurrent encoder reads windows of `seq_length`, so `n_obs_steps` becomes it."""
+        if self.recurrent not in (None, "gru"):
+            raise ValueError(f"recurrent must be 'gru' or None (no recurrence), got {self.recurrent!r}")
+        if self.recurrent is None:
+            if self.seq_length is not None:
+                raise ValueError(f"seq_length={self.seq_length!r} needs recurrent='gru'; for a window without recurrence set n_obs_steps")
+            return
+        if self.seq_length is None:
+            self.seq_length = DEFAULT_SEQ_LENGTH
+        if not isinstance(self.seq_length, numbers.Integral) or isinstance(self.seq_length, bool) or self.seq_length < 1:
+            raise ValueError(f"seq_length must be a whole number >= 1 (observations the GRU reads), got {self.seq_length!r}")
+        self.seq_length = int(self.seq_length)
+        if self.n_obs_steps not in (1, self.seq_length):
+            raise ValueError(f"n_obs_steps={self.n_obs_steps} and seq_length={self.seq_length} disagree: the recurrent "
+                             "encoder's window is seq_length; leave n_obs_steps out")
+        self.n_obs_steps = self.seq_length
+        if not isinstance(self.recurrent_hidden, numbers.Integral) or isinstance(self.recurrent_hidden, bool) or self.recurrent_hidden < 1:
+            raise ValueError(f"recurrent_hidden must be a whole number >= 1, got {self.recurrent_hidden!r}")
+
+
+DEFAULT_SEQ_LENGTH = 10
+"""`EncoderConfig.seq_length` when none is given: robomimic's BC-RNN default horizon."""
 
 
 def layer_sizes(name: str, value: Any, allow_empty: bool) -> tuple[int, ...]:
@@ -260,7 +295,8 @@ class ObservationEncoder(nn.Module):
 
     With `n_obs_steps` H > 1 every entry comes as a window (B, H, ...), oldest first; each of the H frames is
     standardised and encoded alone (one CNN, shared across frames) and the trunk reads the H frames' inputs
-    concatenated, so a policy can tell what changed between them.
+    concatenated, so a policy can tell what changed between them. With `recurrent="gru"` a GRU reads the frames'
+    inputs in order instead and the trunk reads its last hidden state (`stochact.model.recurrent`).
     """
 
     def __init__(self, spec: ObservationSpec, config: EncoderConfig):
@@ -283,7 +319,10 @@ class ObservationEncoder(nn.Module):
         self.register_buffer("obs_std", torch.ones(vector_width))
         fused = vector_width + config.image_features * len(self.image_keys)  # one frame's
         self.n_obs_steps = config.n_obs_steps
-        self.trunk = mlp([fused * self.n_obs_steps, *config.trunk_sizes, config.feature_dim], activate_last=True)
+        # A recurrent encoder's trunk reads the GRU's state; otherwise the H frames' inputs side by side.
+        self.context = GruContext(fused, config.recurrent_hidden) if config.recurrent == "gru" else None
+        trunk_inputs = config.recurrent_hidden if self.context is not None else fused * self.n_obs_steps
+        self.trunk = mlp([trunk_inputs, *config.trunk_sizes, config.feature_dim], activate_last=True)
         self.feature_dim = config.feature_dim
 
     def fit_normalization(self, vectors: torch.Tensor) -> None:
@@ -311,12 +350,14 @@ class ObservationEncoder(nn.Module):
 
     def forward(self, observations: dict[str | None, torch.Tensor], augment: bool = False) -> torch.Tensor:
         if self.n_obs_steps == 1:
-            return self.trunk(self.frame_inputs(observations, augment))
+            inputs = self.frame_inputs(observations, augment)  # (B, fused)
+            return self.trunk(inputs if self.context is None else self.context(inputs[:, None]))
         batch, steps = next(iter(observations.values())).shape[:2]
         if steps != self.n_obs_steps:
             raise ValueError(f"the encoder reads windows of n_obs_steps={self.n_obs_steps} observations, got {steps}")
         frames = {key: value.flatten(0, 1) for key, value in observations.items()}  # (B * H, ...)
-        return self.trunk(self.frame_inputs(frames, augment).reshape(batch, -1))  # (B, H * fused)
+        inputs = self.frame_inputs(frames, augment).reshape(batch, steps, -1)  # (B, H, fused)
+        return self.trunk(inputs.flatten(1) if self.context is None else self.context(inputs))
 
     def frame_inputs(self, observations: dict[str | None, torch.Tensor], augment: bool = False) -> torch.Tensor:
         """The trunk's inputs for one observation per row, (B, fused): standardised vectors and image embeddings."""

@@ -4,14 +4,19 @@ With `EncoderConfig.n_obs_steps` H > 1 the encoder reads a window (B, H, *obs) p
 current observation last (Diffusion Policy's and LeRobot's `n_obs_steps`). An episode's first steps have fewer
 than H observations behind them; the window is padded by repeating the episode's first observation, as those
 libraries do. This module holds the two places a window is built: from a dataset's rows (`history_rows`, from the
-episode boundaries) and during rollouts (`ObservationHistory`, one window per env slot).
+episode boundaries) and during rollouts (`ObservationHistory`, one window per env slot), and `check_windows`, which
+refuses training data the windows cannot be cut from. The recurrent encoder (`stochact.model.recurrent`) trains on the
+same windows.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from stochact.model.encoders import EncoderConfig
 
 
 def episode_bounds(episode_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -29,6 +34,22 @@ def episode_bounds(episode_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     first_row = np.repeat(starts, lengths)  # (N,)
     last_row = np.repeat(starts + lengths - 1, lengths)  # (N,)
     return first_row, last_row
+
+
+def check_windows(config: EncoderConfig, episode_index: np.ndarray | None) -> None:
+    """Refuse training data the encoder's windows cannot be cut from, naming the option that asks for them: a
+    window of H > 1 observations (`n_obs_steps`) or a recurrent encoder needs each row's episode, and a recurrent
+    encoder's `seq_length` must fit in the shortest episode (its GRU would otherwise learn mostly from padding)."""
+    option = f"seq_length {config.seq_length} (recurrent={config.recurrent!r})" if config.recurrent else f"n_obs_steps {config.n_obs_steps}"
+    if config.n_obs_steps == 1 and not config.recurrent:
+        return
+    if episode_index is None:
+        raise ValueError(f"{option} needs the episode boundaries: pass episode_index=info.episode_index()")
+    if config.recurrent:
+        _, counts = np.unique(np.asarray(episode_index), return_counts=True)
+        if len(counts) and counts.min() < config.seq_length:
+            raise ValueError(f"{option} is longer than the shortest episode ({counts.min()} steps); "
+                             f"lower seq_length to at most {counts.min()} or drop the short episodes")
 
 
 def history_rows(episode_index: np.ndarray, n_obs_steps: int) -> np.ndarray:

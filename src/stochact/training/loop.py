@@ -26,12 +26,13 @@ from tqdm.auto import tqdm
 from stochact.training import checkpoint, distributed
 
 from stochact.model import chunking
-from stochact.training.averaging import WeightAverage, check_decay
+from stochact.training.averaging import WeightAverage
+from stochact.training.config import TrainingConfig
 from stochact.training.checkpoint import DEFAULT_CHECKPOINT_EVERY
 from stochact.data.batches import GlobalBatches
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, streamed_batches
-from stochact.model.history import history_rows
+from stochact.model.history import check_windows, history_rows
 from stochact.outputs import write_text
 from stochact.model.policy import Policy
 from stochact.training.validation import ValidationConfig, Validator, split_episodes
@@ -89,21 +90,15 @@ def train(
     Under torchrun `batch_size` is the global batch, split between the processes; only rank 0 logs and writes
     checkpoints, and every process returns the metrics averaged over processes.
     """
-    if max_grad_norm is not None and max_grad_norm <= 0:
-        raise ValueError(f"max_grad_norm must be positive or None, got {max_grad_norm}")
-    if steps < 1 or batch_size < 1 or not 0 < lr < math.inf or log_every < 1 or checkpoint_every < 1:
-        raise ValueError(
-            f"need steps, batch_size, log_every, checkpoint_every >= 1 and a finite lr > 0; got {steps}, {batch_size}, "
-            f"{log_every}, {checkpoint_every}, {lr}"
-        )
-    if ema_decay is not None:
-        check_decay(ema_decay)
+    TrainingConfig(  # one rule for every value, whether it came from Python, the command line or a run.json
+        steps=steps, seed=seed, batch_size=batch_size, lr=lr, max_grad_norm=max_grad_norm, ema_decay=ema_decay,
+        checkpoint_every=checkpoint_every, log_every=log_every,
+    )
     if resume and checkpoint_dir is None:
         raise ValueError("resume=True needs the checkpoint_dir to resume from")
     if policy.chunk_size > 1 and episode_index is None:
         raise ValueError(f"chunk_size {policy.chunk_size} needs the episode boundaries: pass episode_index=info.episode_index()")
-    if policy.n_obs_steps > 1 and episode_index is None:
-        raise ValueError(f"n_obs_steps {policy.n_obs_steps} needs the episode boundaries: pass episode_index=info.episode_index()")
+    check_windows(policy.encoder.config, episode_index)
     device = device or distributed.device()
     if device is not None:
         policy.to(device)

@@ -15,6 +15,9 @@ CORRIDOR = 0.30
 """Allowed lateral distance from the straight line ahead (m)."""
 SPEED_BANDS = (0.267, 0.333)
 """Mean-speed edges (m/s) between the "slow", "medium" and "fast" modes: thirds of the demonstrators' range."""
+STEP_MODE_STEPS = 5
+"""Steps (1 s) over which `info["step_mode"]` averages the forward speed: long enough that a car holding one
+speed keeps one mode through the motors' jitter, short enough to see a change of style within the episode."""
 
 
 class DriveStraightEnv(CarEnv):
@@ -45,6 +48,9 @@ class DriveStraightEnv(CarEnv):
     Success (terminated): 2.44 m forward within the corridor. Failure (terminated, `info["failure"]
     = "off_course"`): more than 0.30 m sideways, or 0.30 m behind the start. Truncation: 150 steps (30 s).
     `info["mode"]`: "slow" / "medium" / "fast" by the mean forward speed so far, once 0.3 m is covered.
+    `info["step_mode"]`: the same bands applied to the forward speed over the last second (None before 0.3 m),
+    and `info["mode_switches"]` how often it has changed so far in the episode: a driver that keeps one style
+    switches 0 times.
 
     ## Arguments
     `car_seed` (default 0) picks the car; `mismatch` (default 1) scales its motor differences;
@@ -62,11 +68,16 @@ class DriveStraightEnv(CarEnv):
         super().reset(seed=seed)
         lateral, heading = self.np_random.normal(0.0, [0.01, np.deg2rad(0.5)])
         self._start(np.array([0.0, lateral, heading]))
+        self._step_mode, self._mode_switches = None, 0
         return self._obs(), self._info(success=False, failure=None)
 
     def step(self, action: np.ndarray):
         x_before = self.car.pose[0]
         self._drive(action)
+        step_mode = self._recent_mode()
+        if step_mode is not None:
+            self._mode_switches += self._step_mode is not None and step_mode != self._step_mode
+            self._step_mode = step_mode
         x, y, _ = self.car.pose
         success = bool(x >= GOAL_DISTANCE and abs(y) <= CORRIDOR)
         off_course = bool(abs(y) > CORRIDOR or x < -CORRIDOR)
@@ -83,12 +94,22 @@ class DriveStraightEnv(CarEnv):
             return None
         return self.MODES[int(np.searchsorted(SPEED_BANDS, x / self.elapsed))]
 
+    def _recent_mode(self) -> str | None:
+        """The mode of the forward speed over the last `STEP_MODE_STEPS` steps (fewer at the start)."""
+        if self.car.pose[0] < 0.3 or len(self._path) < 2:
+            return None
+        back = min(STEP_MODE_STEPS, len(self._path) - 1)
+        speed = (self._path[-1][0] - self._path[-1 - back][0]) / (back * self.dt)
+        return self.MODES[int(np.searchsorted(SPEED_BANDS, speed))]
+
     def _info(self, success: bool, failure: str | None) -> dict[str, Any]:
         x, y, heading = self.car.pose
         return {
             "is_success": success,
             "failure": failure,
             "mode": self._mode(),
+            "step_mode": self._step_mode,
+            "mode_switches": self._mode_switches,
             "position": np.array([x, y]),
             "distance": float(x),
             "lateral": float(y),
