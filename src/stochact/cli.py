@@ -269,6 +269,7 @@ def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
     if not distributed.is_main():
         return run, None, len(demos)
     policy.save(out)
+    typer.echo(f"actions: {policy.action_bins.describe()}")  # exact bins, smooth bins with their position, values
     run = dataclasses.replace(run, policy=policy.config)  # with what the head settled at the first fit
     task = task_record(info, dataset, len(demos))
     for folder in (out, out / BEST):

@@ -5,8 +5,12 @@ Demonstrations from keyboards, buttons and scripted controllers put a continuous
 components collapse onto the atoms or smear one broad component over the range. Binning turns each continuous
 dimension into a categorical one, so every likelihood head models it with the machinery it already has for
 categorical dimensions, and a dimension that takes at most `num_bins` distinct values is represented exactly (one bin
-per value). An optional within-bin offset (Behavior Transformers) keeps the value's residual as a continuous
-dimension generated right after its bin.
+per value). A smooth dimension (more distinct values than bins) loses its value inside the bin to the bin's median,
+which a proportional controller's small corrections can be smaller than; with `within_bin="learned"` its head-layout
+coordinate is the bin index plus the value's position inside the bin, k + u with u in [0, 1), and the likelihood
+heads model u with a Gaussian per bin trained jointly with the bin's logit (Behavior Transformers' residuals).
+Heads read the bin as the coordinate's integer part, so a head that ignores u sees plain bins. An optional offset
+dimension (`bin_offsets`) keeps the residual as a continuous dimension generated right after its bin instead.
 
 `ActionBins` sits between the action space's model layout (`stochact.model.spaces.ActionSpec`) and the head: it owns the
 bin edges (fitted to the demonstrations, stored as buffers, so checkpoints carry them) and gives the head its own
@@ -45,6 +49,12 @@ class ActionConfig:
     bin_offsets: bool = False
     """Also model the value's offset from its bin's representative (in bin widths) as a continuous dimension, so
     decoded actions are not quantised."""
+    within_bin: Literal["median", "learned"] = "median"
+    """Where inside its bin a smooth dimension's value lies (a dimension with more distinct values than `num_bins`;
+    exact dimensions are unaffected): "median": the bin's median, plain tokenisation; "learned": the position inside
+    the bin reaches the head, and heads that model it (autoregressive, independent) learn a Gaussian per bin for it.
+    "learned" is not the default: on Meta-World's smooth experts it did not beat the medians
+    (docs/results/smooth_actions.md)."""
 
     def __post_init__(self) -> None:
         if self.continuous not in ("auto", "bins", "values"):
@@ -53,13 +63,19 @@ class ActionConfig:
             raise ValueError(f"bin_edges must be 'quantile' or 'uniform', got {self.bin_edges!r}")
         if not 2 <= self.num_bins <= 1024:
             raise ValueError(f"num_bins must be in [2, 1024], got {self.num_bins}")
+        if self.within_bin not in ("median", "learned"):
+            raise ValueError(f"within_bin must be 'median' or 'learned', got {self.within_bin!r}")
+        if self.within_bin == "learned" and self.bin_offsets:
+            raise ValueError("within_bin='learned' and bin_offsets=True both model the value inside a bin: choose one")
 
 
 class ActionBins(nn.Module):
     """Model-layout actions (B, D) <-> the head's layout (B, D'), continuous dimensions binned where configured.
 
     Bin k of a binned dimension spans [edges[k], edges[k + 1]] and decodes to `values[k]`, the median of the
-    demonstrations that fell in it. Until fitted, edges are uniform over the space's bounds.
+    demonstrations that fell in it; a coordinate k + u with u in (0, 1) (a smooth dimension under
+    `within_bin="learned"`) decodes to edges[k] + u (edges[k + 1] - edges[k]). Until fitted, edges are uniform over
+    the space's bounds.
     """
 
     def __init__(self, spec: ActionSpec, config: ActionConfig, use_bins: bool):
@@ -89,6 +105,10 @@ class ActionBins(nn.Module):
         self.exact: bool | None = None
         """After `fit`: whether every binned dimension got one bin per demonstrated value (keyboard, buttons,
         scripted controllers), so that the head's actions are categories in all but name; None before."""
+        self.smooth: list[int] = []
+        """After `fit`: the binned dimensions (model layout) whose position inside the bin reaches the head."""
+        self.exact_dims: list[int] = []
+        """After `fit`: the binned dimensions that got one bin per demonstrated value."""
 
     @property
     def active(self) -> bool:
@@ -97,10 +117,15 @@ class ActionBins(nn.Module):
     def fit(self, actions: torch.Tensor) -> None:
         """Bin edges and representatives from the demonstrations' model-layout actions (N, D)."""
         self.exact = bool(self.binned)
+        self.smooth, self.exact_dims = [], []
         for row, i in enumerate(self.binned):
             column = actions[:, i].double().cpu().numpy()
             edges, values, exact = _fit_dimension(column, self.num_bins, self.config.bin_edges, self.spec.dims[i])
             self.exact &= exact
+            if exact:
+                self.exact_dims.append(i)
+            elif self.config.within_bin == "learned":
+                self.smooth.append(i)
             self.edges[row] = torch.as_tensor(edges, dtype=self.edges.dtype)
             self.values[row] = torch.as_tensor(values, dtype=self.values.dtype)
 
@@ -123,6 +148,9 @@ class ActionBins(nn.Module):
             inner = self.edges[row, 1:-1].contiguous()
             index = torch.searchsorted(inner, value, side="left").clamp_(0, self.num_bins - 1)
             columns[i] = index.to(actions.dtype)
+            if i in self.smooth:
+                left, width = self.edges[row, index], self._width(row, index)
+                columns[i] = columns[i] + ((value - left) / width).clamp(WITHIN_BIN_MIN, WITHIN_BIN_MAX)
             if self.config.bin_offsets:
                 columns[i] = torch.stack([columns[i], (value - self.values[row, index]) / self._width(row, index)], 1)
         return torch.cat([c if c.dim() == 2 else c.unsqueeze(1) for c in columns], dim=1)
@@ -134,8 +162,13 @@ class ActionBins(nn.Module):
         self._check_fitted()
         columns = [head_actions[:, j] for j in self.head_index]
         for row, i in enumerate(self.binned):
-            index = head_actions[:, self.head_index[i]].long().clamp(0, self.num_bins - 1)
+            coordinate = head_actions[:, self.head_index[i]]
+            index = coordinate.long().clamp(0, self.num_bins - 1)
             value = self.values[row, index]
+            within = coordinate - coordinate.floor()
+            if bool((within > 0).any()):  # positions inside smooth bins; whole numbers keep the bin's median
+                inside = self.edges[row, index] + within.clamp(0.0, 1.0) * (self.edges[row, index + 1] - self.edges[row, index])
+                value = torch.where(within > 0, inside, value)
             if self.config.bin_offsets:
                 offset = head_actions[:, self.head_index[i] + 1]
                 value = torch.minimum(torch.maximum(value + offset * self._width(row, index), self.edges[row, index]),
@@ -143,8 +176,27 @@ class ActionBins(nn.Module):
             columns[i] = value
         return torch.stack(columns, dim=1)
 
+    def describe(self) -> str:
+        """How each continuous dimension reaches the head, for run logs, e.g. "0: 32 quantile bins + position inside;
+        3: exact (2 values)"; "values" when nothing is binned."""
+        if not self.binned:
+            return "values"
+        parts = []
+        for row, i in enumerate(self.binned):
+            if i in self.exact_dims:
+                parts.append(f"{i}: exact ({int(torch.unique(self.values[row]).numel())} values)")
+            else:
+                inside = " + position inside" if i in self.smooth else ""
+                parts.append(f"{i}: {self.num_bins} {self.config.bin_edges} bins{inside}")
+        return "; ".join(parts)
+
     def _width(self, row: int, index: torch.Tensor) -> torch.Tensor:
         return (self.edges[row, index + 1] - self.edges[row, index]).clamp_min(1e-6)
+
+
+WITHIN_BIN_MIN, WITHIN_BIN_MAX = 1e-4, 1.0 - 1e-4
+"""The positions inside a bin that a coordinate k + u carries: strictly inside, so that its integer part is k and
+its fraction says "place the value inside the bin" (a whole number decodes to the bin's median)."""
 
 
 def _fit_dimension(column: np.ndarray, num_bins: int, method: str, dim) -> tuple[np.ndarray, np.ndarray, bool]:

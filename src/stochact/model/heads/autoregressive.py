@@ -13,6 +13,9 @@ every later dimension is added with one row look-up (one-hot times a matrix is a
 MLP and about three ops more. The per-dimension views of the weights that sampling reads are made once and kept
 while the parameters keep their storage (`_sampling_plan`). What remains at batch 1 is mostly the D matrix-vector
 products themselves, which read D times the weights of the independent head's one MLP.
+
+A binned smooth dimension's position inside its bin (`stochact.model.heads.distributions`, per-bin Gaussians) is
+read off the same dimension's last hidden layer by a stacked layer of its own; later dimensions see the bin.
 """
 
 from __future__ import annotations
@@ -30,8 +33,13 @@ from stochact.model.heads.distributions import (
     draw_noise,
     encode_actions,
     initialize_mixture,
+    initialize_within_bin,
+    normal,
     param_size,
     sample_with_noise,
+    sample_within_bin,
+    smooth_bin_dims,
+    within_bin_log_prob,
 )
 from stochact.model.heads.independent import IndependentConfig
 from stochact.model.spaces import ActionDim, ActionSpec
@@ -99,33 +107,69 @@ class AutoregressiveHead(Head):
             for k in range(num_dims):
                 _linear_init(weight.data[k], bias.data[k], weight.shape[1])
 
+        self._smooth_bins = False  # set by `adapt_to_bins`: some binned dimension is smooth
+        self.within_steps: list[int] = []  # generation steps of the dimensions whose position inside the bin is modelled
+        self.within_weight: nn.Parameter | None = None  # (S, hidden, 2K), one per within-bin step
+        self.within_bias: nn.Parameter | None = None  # (S, 2K)
+        if config.within_bin_dims:
+            self._build_within()
+
         identity = list(order) == sorted(order)
         inverse = torch.tensor([order.index(i) for i in range(num_dims)])
         self.register_buffer("inverse_order", None if identity else inverse, persistent=False)
         self._plan: tuple[tuple[int, ...], tuple[torch.Tensor, torch.Tensor, list[SamplingStep]]] | None = None
 
+    def _build_within(self) -> None:
+        """The per-bin Gaussians of `config.within_bin_dims`, each read off its dimension's last hidden layer."""
+        self.within_steps = [k for k, i in enumerate(self.order) if i in self.config.within_bin_dims]
+        last = self.weights[-1]
+        bins = self.dims[self.within_steps[0]].size  # every binned dimension has `num_bins` bins
+        self.within_weight = nn.Parameter(torch.empty(len(self.within_steps), last.shape[1], 2 * bins, device=last.device))
+        self.within_bias = nn.Parameter(torch.empty(len(self.within_steps), 2 * bins, device=last.device))
+        for s in range(len(self.within_steps)):
+            _linear_init(self.within_weight.data[s], self.within_bias.data[s], last.shape[1])
+            initialize_within_bin(self.within_weight.data[s].T, self.within_bias.data[s])
+
     def _teacher_forced(self, features: torch.Tensor, ordered: torch.Tensor) -> list[torch.Tensor]:
         """Every dimension's distribution parameters given the earlier ones of `ordered` (generation order)."""
+        return self._teacher_forced_with_hidden(features, ordered)[0]
+
+    def _teacher_forced_with_hidden(self, features: torch.Tensor, ordered: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """`_teacher_forced`'s parameters and every dimension's last hidden layer (D, B, hidden)."""
         # Teacher forcing: every dimension's first layer from the features and the expert's earlier dimensions.
         inputs = torch.cat([features, encode_actions(self.dims, ordered)], dim=1)  # (B, F + E)
         pre = torch.addmm(self.first_bias, inputs, self.first_weight * self.mask)  # (B, D * hidden)
         h = F.relu(pre.view(len(pre), len(self.dims), self.hidden)).transpose(0, 1)  # (D, B, hidden)
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            hidden = h  # after the loop: the output layer's input
             h = torch.baddbmm(bias.unsqueeze(1), h, weight)  # (D, B, out)
             if i < len(self.weights) - 1:
                 h = F.relu(h)
-        return [h[k, :, : self.sizes[k]] for k in range(len(self.dims))]
+        return [h[k, :, : self.sizes[k]] for k in range(len(self.dims))], hidden
 
     def log_prob(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         ordered = actions[:, list(self.order)]
-        params = self._teacher_forced(features, ordered)
-        return sum(dim_log_prob(d, p, ordered[:, k], self.config.min_std) for k, (d, p) in enumerate(zip(self.dims, params)))
+        params, hidden = self._teacher_forced_with_hidden(features, ordered)
+        min_std = self.config.min_std
+        total = sum(dim_log_prob(d, p, ordered[:, k], min_std) for k, (d, p) in enumerate(zip(self.dims, params)))
+        for s, k in enumerate(self.within_steps):
+            within = torch.addmm(self.within_bias[s], hidden[k], self.within_weight[s])  # (B, 2K)
+            total = total + within_bin_log_prob(within, ordered[:, k], min_std)
+        return total
 
     def mixture_parameters(self, features, actions, generator=None):
         params = self._teacher_forced(features, actions[:, list(self.order)])
         return {self.order[k]: p for k, (d, p) in enumerate(zip(self.dims, params)) if d.kind == "continuous"}
 
+    def adapt_to_bins(self, exact: bool) -> None:
+        # Smooth bins: the position inside them is settled from the demonstrations in `initialize_from_data`, next.
+        self._smooth_bins = not exact
+
     def initialize_from_data(self, actions: torch.Tensor) -> None:
+        dims = smooth_bin_dims(self.spec, actions) if self._smooth_bins else ()
+        if dims and not self.config.within_bin_dims:
+            self.config.within_bin_dims = dims
+            self._build_within()
         weight, bias = self.weights[-1].data, self.biases[-1].data  # (D, in, out), (D, out)
         for k, (i, dim) in enumerate(zip(self.order, self.dims)):
             if dim.kind == "continuous":
@@ -162,6 +206,8 @@ class AutoregressiveHead(Head):
         feature_rows, first_bias, steps = self._sampling_plan()
         gumbels, normals = draw_noise(self.dims, cfg.num_components, batch, generator, features.device)
         normals = iter(n.mul_(0.0) if cfg.low_noise else n for n in normals)
+        if self.within_steps:
+            inside = normal((batch, len(self.within_steps)), generator, features.device).mul_(0.0 if cfg.low_noise else 1.0)
         # Mask-free: the unmasked entries of a row only reach the blocks of dimensions already sampled.
         pre = torch.addmm(first_bias, features, feature_rows)  # (B, D * hidden), updated in place
         blocks = pre.view(batch, len(steps), self.hidden).unbind(1)  # D x (B, hidden), views into `pre`
@@ -170,12 +216,18 @@ class AutoregressiveHead(Head):
             h = blocks[k].relu()
             for weight, bias in step.hidden:
                 h = torch.addmm(bias, h, weight).relu_()
+            last_hidden = h
             h = torch.addmm(step.output[1], h, step.output[0])
             if step.size is not None:
                 h = h[:, : step.size]  # drop the output layer's padding
             categorical = step.dim.kind == "categorical"
             value = sample_with_noise(step.dim, h, gumbels[k], None if categorical else next(normals), cfg)
-            values.append(value)
+            if k in self.within_steps:
+                s = self.within_steps.index(k)
+                within = torch.addmm(self.within_bias[s], last_hidden, self.within_weight[s])  # (B, 2K)
+                values.append(sample_within_bin(within, value, inside[:, s], cfg.min_std))
+            else:
+                values.append(value)
             if step.rows is not None:  # add the sampled dimension's encoding @ its rows to later dimensions' layer 1
                 if categorical:
                     pre.add_(step.rows.index_select(0, value))  # one-hot @ rows = one row, (B, D * hidden)

@@ -1,8 +1,11 @@
 """Per-dimension distributions that every likelihood head builds on.
 
 A categorical dimension is a softmax over its categories; a continuous dimension (normalised to zero mean and unit
-std by the policy) is a K-component Gaussian mixture, the paper's GMM baseline. `Factorized` is p(a|x) = prod_i
-p(a_i|x): the independent head with x = features, and the variational decoder with x = [features, z].
+std by the policy) is a K-component Gaussian mixture, the paper's GMM baseline. A binned smooth dimension whose
+coordinates carry the position inside the bin (k + u, `stochact.model.action_bins`) also gets a Gaussian on u for
+each bin, trained jointly with the bin's logit (Behavior Transformers' per-bin residuals): its likelihood is
+p(k) N(u; mean_k, std_k), and a draw is k + u. `Factorized` is p(a|x) = prod_i p(a_i|x): the independent head with
+x = features, and the variational decoder with x = [features, z].
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from stochact.model.action_bins import WITHIN_BIN_MAX, WITHIN_BIN_MIN
 from stochact.model.encoders import mlp
 from stochact.model.heads.base import HeadConfig
 from stochact.model.spaces import ActionDim, ActionSpec
@@ -40,8 +44,14 @@ class MixtureConfig(HeadConfig):
     never did: truncating the tail drops the model's residual uncertainty and keeps every mode that carries real
     mass."""
 
+    within_bin_dims: tuple[int, ...] = ()
+    """Binned dimensions (head layout) whose position inside the bin the head models; settled from the demonstrations
+    at the first fit (the smooth dimensions, see `stochact.model.action_bins.ActionConfig.within_bin`) and saved
+    with the policy, so leave it empty."""
+
     def __post_init__(self) -> None:
         super().__post_init__()
+        self.within_bin_dims = tuple(int(i) for i in self.within_bin_dims)
         if self.num_components < 1:
             raise ValueError(f"num_components must be >= 1, got {self.num_components}")
         if not 0 < self.top_p <= 1:
@@ -145,6 +155,45 @@ def sample_with_noise(
     return torch.addcmul(mu, log_std.clamp(math.log(config.min_std), LOG_STD_MAX).exp(), n)
 
 
+def smooth_bin_dims(spec: ActionSpec, actions: torch.Tensor) -> tuple[int, ...]:
+    """The binned dimensions of `actions` (head layout, (N, D)) whose coordinates carry a position inside the bin."""
+    return tuple(
+        i for i, d in enumerate(spec.dims) if d.binned and bool((actions[:, i] != actions[:, i].floor()).any())
+    )
+
+
+def within_bin_log_prob(params: torch.Tensor, target: torch.Tensor, min_std: float) -> torch.Tensor:
+    """log N(u; mean_k, std_k) of the position u inside the target's bin k; params (B, 2K) (means, log stds, each
+    per bin, means relative to the bin's centre), target k + u (B,) -> (B,). Stds are no narrower than `min_std`
+    bin widths and no wider than one."""
+    index = target.floor().long()
+    mean, log_std = _bin_gaussian(params, index, min_std)
+    z = (target - index - mean) / log_std.exp()
+    return -0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)
+
+
+def sample_within_bin(params: torch.Tensor, index: torch.Tensor, n: torch.Tensor, min_std: float) -> torch.Tensor:
+    """k + u with u ~ N(mean_k, std_k) inside bin k (clipped into it); params (B, 2K), index (B,) int64, N(0, 1)
+    noise n (B,) (zeros give the mean) -> (B,) floats."""
+    mean, log_std = _bin_gaussian(params, index, min_std)
+    return index + torch.addcmul(mean, log_std.exp(), n).clamp_(WITHIN_BIN_MIN, WITHIN_BIN_MAX)
+
+
+def _bin_gaussian(params: torch.Tensor, index: torch.Tensor, min_std: float) -> tuple[torch.Tensor, torch.Tensor]:
+    bins = params.shape[1] // 2
+    picked = params.view(len(params), 2, bins).gather(2, index.view(-1, 1, 1).expand(-1, 2, 1)).view(-1, 2)  # (B, 2)
+    return picked[:, 0] + 0.5, picked[:, 1].clamp(math.log(min_std), 0.0)
+
+
+def initialize_within_bin(weight: torch.Tensor, bias: torch.Tensor) -> None:
+    """Start a per-bin Gaussian output layer (rows [means; log stds], K each) at the bin's centre with the std of a
+    uniform position (1/sqrt(12) bin widths), the observation moving it from there. In place."""
+    bins = len(bias) // 2
+    weight.mul_(0.1)
+    bias[:bins].zero_()
+    bias[bins:].fill_(-0.5 * math.log(12.0))
+
+
 def initialize_mixture(weight: torch.Tensor, bias: torch.Tensor, values: torch.Tensor, min_std: float) -> None:
     """Start one dimension's mixture output layer (rows [logits; means; log stds] of K each) with its component means
     at the demonstrations' quantiles and equal weights, so the components begin spread over the data instead of all
@@ -181,14 +230,43 @@ class Factorized(nn.Module):
         self.sizes = [param_size(d, config.num_components) for d in spec.dims]
         self.config = config
         self.net = mlp([input_dim, *hidden_sizes, sum(self.sizes)])
+        self.within: nn.Linear | None = None
+        if config.within_bin_dims:
+            self._build_within()
+
+    def _build_within(self) -> None:
+        """The per-bin Gaussians of `config.within_bin_dims`, read off the MLP's last hidden layer."""
+        last = self.net[-1]
+        outputs = sum(2 * self.spec.dims[i].size for i in self.config.within_bin_dims)
+        self.within = nn.Linear(last.in_features, outputs, device=last.weight.device)
+        initialize_within_bin(self.within.weight.data, self.within.bias.data)
+
+    def enable_within_bin(self, actions: torch.Tensor) -> None:
+        """Model the position inside the bin of every dimension of `actions` (head layout) that carries one."""
+        dims = smooth_bin_dims(self.spec, actions)
+        if dims and not self.config.within_bin_dims:
+            self.config.within_bin_dims = dims
+            self._build_within()
 
     def params(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         return self.net(x).split(self.sizes, dim=-1)
 
+    def _params_and_within(self, x: torch.Tensor) -> tuple[tuple[torch.Tensor, ...], dict[int, torch.Tensor]]:
+        """Every dimension's parameters and, per within-bin dimension, its per-bin Gaussians (B, 2K)."""
+        if self.within is None:
+            return self.params(x), {}
+        hidden = self.net[:-1](x)
+        sizes = [2 * self.spec.dims[i].size for i in self.config.within_bin_dims]
+        within = dict(zip(self.config.within_bin_dims, self.within(hidden).split(sizes, dim=-1)))
+        return self.net[-1](hidden).split(self.sizes, dim=-1), within
+
     def log_prob(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        params, within = self._params_and_within(x)
+        min_std = self.config.min_std
         return sum(
-            dim_log_prob(d, p, actions[:, i], self.config.min_std)
-            for i, (d, p) in enumerate(zip(self.spec.dims, self.params(x)))
+            dim_log_prob(d, p, actions[:, i], min_std)
+            + (within_bin_log_prob(within[i], actions[:, i], min_std) if i in within else 0.0)
+            for i, (d, p) in enumerate(zip(self.spec.dims, params))
         )
 
     def mixture_parameters(self, x: torch.Tensor, actions: torch.Tensor | None = None) -> dict[int, torch.Tensor]:
@@ -206,10 +284,15 @@ class Factorized(nn.Module):
 
     def sample(self, x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         dims = self.spec.dims
+        params, within = self._params_and_within(x)
         gumbels, normals = draw_noise(dims, self.config.num_components, len(x), generator, x.device)
         normals = iter(n.mul_(0.0) if self.config.low_noise else n for n in normals)
         values = [
             sample_with_noise(d, p, g, None if d.kind == "categorical" else next(normals), self.config)
-            for d, p, g in zip(dims, self.params(x), gumbels)
+            for d, p, g in zip(dims, params, gumbels)
         ]
+        if within:
+            inside = normal((len(x), len(within)), generator, x.device).mul_(0.0 if self.config.low_noise else 1.0)
+            for column, (i, p) in enumerate(within.items()):
+                values[i] = sample_within_bin(p, values[i], inside[:, column], self.config.min_std)
         return torch.stack(values, dim=1).float()  # (B, D); stack promotes int64 indices next to mixture values

@@ -21,8 +21,15 @@ class IndependentHead(Head):
     def __init__(self, feature_dim: int, spec: ActionSpec, config: IndependentConfig):
         super().__init__(feature_dim, spec, config)
         self.distribution = Factorized(feature_dim, spec, config.hidden_sizes, config)
+        self._smooth_bins = False  # set by `adapt_to_bins`: some binned dimension is smooth
+
+    def adapt_to_bins(self, exact: bool) -> None:
+        # Smooth bins: the position inside them is settled from the demonstrations in `initialize_from_data`, next.
+        self._smooth_bins = not exact
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
+        if self._smooth_bins:
+            self.distribution.enable_within_bin(actions)
         self.distribution.initialize_from_data(actions)
 
     def loss(self, features, actions, progress):
