@@ -31,6 +31,7 @@ def trained(method: str, problem_name: str):
     return problem, policy
 
 
+@pytest.mark.slow  # 2000 steps of the full-size heads
 @pytest.mark.parametrize("method", METHODS)
 def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     problem, policy = trained(method, "continuous")
@@ -43,6 +44,7 @@ def test_continuous_joint_is_reproduced_near_the_sampling_floor(method):
     assert result["off_support"] <= 0.045
 
 
+@pytest.mark.slow  # 2000 steps of the full-size heads
 @pytest.mark.parametrize("method", METHODS)
 def test_categorical_joint_keeps_the_support(method):
     problem, policy = trained(method, "categorical")
@@ -149,6 +151,7 @@ def test_each_action_is_noised_several_times_per_step(method):
         stochact.make_policy(method, VECTOR, MIXED, noise_draws=0)
 
 
+@pytest.mark.slow  # the trained heads of the two tests above
 @pytest.mark.parametrize("method", METHODS)
 def test_fewer_sampling_steps_leave_more_samples_off_a_thin_support(method):
     # The same weights: the number of steps only changes how closely sampling follows the learned dynamics.
