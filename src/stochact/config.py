@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from stochact.data.checks import load_json
 from stochact.model.config import PolicyConfig, from_json, policy_config, to_json
 from stochact.model.heads import HEADS
 from stochact.training.config import TrainingConfig
@@ -159,12 +160,7 @@ def read_run_file(path: Path) -> dict[str, Any]:
     error naming it."""
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing; train the run with `stochact train` (it writes {RUN_FILE})")
-    if path.stat().st_size > MAX_RUN_BYTES:
-        raise ValueError(f"{path} is larger than {MAX_RUN_BYTES} bytes; not a stochact {RUN_FILE}")
-    try:
-        document = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as error:
-        raise ValueError(f"{path} is not valid JSON ({str(error)[:100]})") from None
+    document = load_json(path, MAX_RUN_BYTES)
     if not isinstance(document, dict) or document.get("format") != RUN_FORMAT:
         found = document.get("format") if isinstance(document, dict) else None
         raise ValueError(f"{path} is not a {RUN_FORMAT} file (format={str(found)[:40]!r}); retrain with `stochact train`")

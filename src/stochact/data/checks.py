@@ -190,13 +190,14 @@ def check_space(file: Path | str, field: str, space: spaces.Space) -> None:
 
 
 # ----------------------------------------------------------------------------------------------- files
-def load_json(path: Path) -> Any:
-    """A metadata JSON file, parsed; ValueError naming it when too large, not UTF-8, malformed or nested too deep."""
+def load_json(path: Path, max_bytes: int = MAX_JSON_BYTES) -> Any:
+    """A metadata JSON file, parsed; ValueError naming it when larger than `max_bytes`, not UTF-8, malformed or
+    nested too deep."""
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist")
     size = path.stat().st_size
-    if size > MAX_JSON_BYTES:
-        raise ValueError(f"{path} is {size:,} bytes; a metadata file may have {MAX_JSON_BYTES:,}")
+    if size > max_bytes:
+        raise ValueError(f"{path} is {size:,} bytes; a file of its kind may have {max_bytes:,}")
     return parse_json(path.read_bytes(), str(path))
 
 

@@ -19,6 +19,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
+from stochact.data.checks import load_json
 from stochact.model.action_bins import ActionBins
 from stochact.model.chunking import ChunkActor
 from stochact.model.config import PolicyConfig, from_json, policy_config, to_json
@@ -372,12 +373,7 @@ def _check_numbers(policy: Policy, directory: Path) -> None:
 
 
 def _read_config(path: Path) -> dict[str, Any]:
-    if path.stat().st_size > MAX_CONFIG_BYTES:
-        raise ValueError(f"checkpoint config {path} is larger than {MAX_CONFIG_BYTES} bytes; not a stochact policy.json")
-    try:
-        config = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as error:
-        raise ValueError(f"checkpoint config {path} is not valid JSON ({error})") from None
+    config = load_json(path, MAX_CONFIG_BYTES)
     found = config.get("format") if isinstance(config, dict) else None
     if found in FIRST_VERSION_READING:
         raise ValueError(
