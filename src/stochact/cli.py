@@ -75,7 +75,7 @@ ALLOW_EXTERNAL_HELP = (
 MEMORY_BUDGET_HELP = "Most bytes the dataset's arrays may take in memory, e.g. 8G (default: half of the RAM free now)."
 
 MAX_JSON_DEPTH = 16
-"""Deepest nesting of a JSON option (--env-kwargs, --policy-kwargs, --expert-options); settings are flat or nearly."""
+"""Deepest nesting of a JSON option (--env-kwargs, --expert-options); settings are flat or nearly."""
 
 
 def _json_object(text: str, option: str) -> dict[str, Any]:

@@ -118,7 +118,7 @@ def test_an_entry_that_copies_the_previous_action_is_named_with_the_ignore_optio
     config = AnalysisConfig(shuffles=19, likelihood=None)
     report = analyze(Demonstrations(observations, actions), episode_index=episodes, config=config)
     assert report.copycat == ["vel[0:1]", "vel[1:2]"]
-    assert """--policy-kwargs '{"ignore": ["vel[0:1]", "vel[1:2]"]}'""" in report.verdict
+    assert '--policy.encoder.ignore "vel[0:1]" "vel[1:2]"' in report.verdict
     assert report.recommendation.startswith("method: independent")
     report = analyze(Demonstrations({"pos": observations["pos"]}, actions), episode_index=episodes, config=config)
     assert report.copycat == [] and "copycat" not in report.verdict

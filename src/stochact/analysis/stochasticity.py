@@ -624,10 +624,10 @@ def _verdict(report: StochasticityReport, names: list[str] | None, config: Analy
         lines.append(f"cannot tell: {report.undecided}")
     lines.append(report.recommendation)
     if report.copycat:
-        listed = ", ".join(f'"{entry}"' for entry in report.copycat)
+        listed = " ".join(f'"{entry}"' for entry in report.copycat)
         lines.append(f"warning: observation entries {listed} nearly copy the previous action (the copycat trap); a policy "
-                     f"can learn to repeat itself from them: leave them out with --policy-kwargs "
-                     f"'{{\"ignore\": [{listed}]}}' (EncoderConfig.ignore)")
+                     f"can learn to repeat itself from them: leave them out with stochact train --policy.encoder.ignore "
+                     f"{listed} (make_policy(..., ignore=[...]))")
     scores = ", ".join(f"{space} {agreement:.2f}" for space, agreement in report.feature_agreement.items())
     chosen = f" (chosen by neighbours' action agreement: {scores})" if len(report.feature_agreement) > 1 else ""
     lines.append(f"neighbourhoods: {report.neighbourhood_rule} in {report.feature_space}{chosen}; "
