@@ -27,13 +27,13 @@ TRAIN = ("--training.steps", STEPS, "--training.checkpoint_every", EVERY, "--tra
 # deterministic stand-in for a kill from outside, between two checkpoints.
 DOOMED_RUN = """
 import os, signal, sys
-import stochact
+import stochact.model.policy
 from stochact.cli import app
 
-kill_at, make_policy = int(sys.argv[1]), stochact.make_policy
+kill_at, build_policy = int(sys.argv[1]), stochact.model.policy.build_policy
 
-def make_doomed_policy(*args, **kwargs):
-    policy = make_policy(*args, **kwargs)
+def build_doomed_policy(*args, **kwargs):
+    policy = build_policy(*args, **kwargs)
     step, calls = policy.head.training_step, []
     def training_step(*a, **k):
         calls.append(1)
@@ -43,7 +43,7 @@ def make_doomed_policy(*args, **kwargs):
     policy.head.training_step = training_step
     return policy
 
-stochact.make_policy = make_doomed_policy
+stochact.model.policy.build_policy = build_doomed_policy  # what `stochact train` builds its policy with
 app(sys.argv[2:], prog_name="stochact")
 """
 
