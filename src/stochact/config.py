@@ -91,7 +91,8 @@ class TrainCommand:
     """Show a progress bar."""
 
 
-FOLDER_FLAGS = {"--resume": "resume", "--overwrite": "overwrite", "--no-progress": "progress"}
+FOLDER_FLAGS = ("--resume", "--overwrite", "--no-progress")
+"""`stochact train`'s switches that say what to do with the output folder and the terminal, not how to train."""
 
 
 def parse_train_command(args: Sequence[str], prog: str = "stochact train") -> TrainCommand:
@@ -99,12 +100,8 @@ def parse_train_command(args: Sequence[str], prog: str = "stochact train") -> Tr
     and the run's dotted options (`--policy.head.num_bins 64`); `--help` lists every option with its docstring."""
     import tyro
 
-    args = list(args)
-    flags = {name: False for name in FOLDER_FLAGS.values()}
-    for flag, name in FOLDER_FLAGS.items():
-        while flag in args:
-            args.remove(flag)
-            flags[name] = True
+    given = {flag: flag in args for flag in FOLDER_FLAGS}
+    args = [arg for arg in args if arg not in FOLDER_FLAGS]
     config_path = _take_value(args, "--config")
     method = _take_value(args, "--policy.method")
     dataset = args.pop(0) if args and not args[0].startswith("-") else None
@@ -127,7 +124,7 @@ def parse_train_command(args: Sequence[str], prog: str = "stochact train") -> Tr
     run = tyro.cli(RunConfig, args=args, default=default, prog=prog, description=description, use_underscores=True)
     # The same bounds as a policy.json read from a file: no option may ask for a layer of 2**31 units.
     from_json(PolicyConfig, to_json(run.policy), "--policy")
-    return TrainCommand(run, **{**flags, "progress": not flags["progress"]})
+    return TrainCommand(run, resume=given["--resume"], overwrite=given["--overwrite"], progress=not given["--no-progress"])
 
 
 def _take_value(args: list[str], option: str) -> str | None:
