@@ -32,7 +32,7 @@ INTERVALS = (50, 100, 250, 500, 1000)
 
 
 def _timed_training(method: str, demos: stochact.Demonstrations, steps: int, run_dir: Path | None) -> float:
-    policy = stochact.make_policy(method, OBSERVATIONS, ACTIONS)
+    policy = stochact.make_policy(method, OBSERVATIONS, ACTIONS, demonstrations=demos)
     start = time.perf_counter()
     stochact.train(policy, demos, steps=steps, progress=False, checkpoint_dir=run_dir)
     return time.perf_counter() - start

@@ -12,9 +12,9 @@ copies of it.
 evaluations, on the vector observation (target: <= 3 ms at 10 steps).
 `latency_batch1_by_memory_ms` and `train_samples_per_s_by_memory` are the cost of memory, for one method (the
 first of `--methods`, autoregressive by default) on each observation: observation history H = 1, 2, 4
-(`n_obs_steps`) and the recurrent encoder (`recurrent="gru"`, seq_length 4 and 10). Latency is one actor step
-(`policy.actor(1).act`), what a rollout pays per step: history re-encodes its H frames, the GRU encodes the new
-frame once and steps its T carried states. Training reads windows of 32-step episodes.
+(`n_obs_steps`), the recurrent encoder (`recurrent="gru"`, seq_length 4 and 10) and the previous action
+(`previous_actions=1`). Latency is one actor step (`policy.actor(1).act`), what a rollout pays per step: history
+re-encodes its H frames, the GRU encodes the new frame once and steps its T carried states. Training reads windows of 32-step episodes.
 
 The methods are timed interleaved, as `bench_distributed.py` alternates its runs: each round times every method once,
 for a block of calls, in a freshly shuffled order, and takes the block's median call; each figure is the median over
@@ -119,7 +119,8 @@ def sampling_steps_latency(args: argparse.Namespace, device: torch.device, rng: 
 
 
 MEMORY = {"H1": {}, "H2": {"n_obs_steps": 2}, "H4": {"n_obs_steps": 4},
-          "gru4": {"recurrent": "gru", "seq_length": 4}, "gru10": {"recurrent": "gru", "seq_length": 10}}
+          "gru4": {"recurrent": "gru", "seq_length": 4}, "gru10": {"recurrent": "gru", "seq_length": 10},
+          "previous1": {"previous_actions": 1}}
 """The memory options `memory_cost` times, by label."""
 MEMORY_METHOD = "autoregressive"
 

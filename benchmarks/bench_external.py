@@ -63,7 +63,7 @@ def run_cell(
     demos, info = load_demonstrations(dataset)
     allowed = stochact.policy_options(method)
     kwargs = {k: v for k, v in overrides.items() if k in allowed}
-    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **kwargs)
+    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, demonstrations=demos, **kwargs)
     start = time.perf_counter()
     stochact.train(policy, demos, steps=steps, seed=seed, progress=False, episode_index=info.episode_index())
     train_s = time.perf_counter() - start

@@ -44,7 +44,7 @@ def run_cell(dataset: str, method: str, seed: int, steps: int, episodes: int) ->
     from stochact.evaluation.rollout import env_action
 
     demos, info = load_demonstrations(dataset)
-    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, **WITHOUT_VELOCITIES)
+    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, demonstrations=demos, **WITHOUT_VELOCITIES)
     stochact.train(policy, demos, steps=steps, seed=seed, progress=False, episode_index=info.episode_index())
     env = gymnasium.make(TASK)
     reader = make_expert(env.unwrapped, seed=0)  # only its phase(): where the state stands

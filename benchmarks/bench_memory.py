@@ -1,8 +1,10 @@
-"""Memory options on our tasks: observation history (`n_obs_steps`), the recurrent encoder (`recurrent="gru"`) and the
-variational head's per-episode latent (`latent_resample="episode"`), against the same heads without them. JSON lines, one per measurement.
+"""Memory options on our tasks: observation history (`n_obs_steps`), the recurrent encoder (`recurrent="gru"`), the
+policy's previous action (`previous_actions=1`) and the variational head's per-episode latent
+(`latent_resample="episode"`), against the same heads without them. JSON lines, one per measurement.
 
     python benchmarks/bench_memory.py --part cue      # the delayed-cue task: every head with H = 1 and H = delay + 1
     python benchmarks/bench_memory.py --part drive    # DriveStraight's styles, 3 seeds x 50 episodes per variant
+    python benchmarks/bench_memory.py --part tasks --variants previous1,history4   # every task: does an option cost success?
     python benchmarks/bench_memory.py --part cost     # batch-1 latency and training samples/s for H = 1, 2, 4
     python benchmarks/bench_memory.py --part state    # how a GRU's state is carried at rollout, on chained cues
 
@@ -41,6 +43,7 @@ DRIVE_VARIANTS = {
     "history4": {"n_obs_steps": 4},
     "episode-latent": {"latent_resample": "episode"},
     "gru10": {"recurrent": "gru", "seq_length": 10},
+    "previous1": {"previous_actions": 1},
 }
 """Options each DriveStraight variant adds to the reproduction cell's (the latent only for the variational head)."""
 TOLERANCE = 0.10
@@ -67,7 +70,7 @@ def cue(methods: list[str], seeds: int, delay: int, steps: int) -> list[dict]:
     return records
 
 
-def run_drive_cell(out: str, cell) -> dict:
+def run_memory_cell(out: str, cell) -> dict:
     from stochact.data.hdf5 import load_demonstrations
     from stochact.evaluation.evaluate import demonstration_mode_counts
     from stochact.experiments.reproduce import ensure_dataset, run_cell
@@ -83,20 +86,31 @@ def run_drive_cell(out: str, cell) -> dict:
             "train_s": round(record["train_seconds"], 1)}
 
 
+def run_variant_cells(part: str, jobs: list[tuple[str, object]], workers: int) -> list[dict]:
+    """Each (variant, cell) job's record, run `workers` at a time in folders of their own, printed as it lands."""
+    records = []
+    with tempfile.TemporaryDirectory() as root, ProcessPoolExecutor(workers) as pool:
+        futures = [(variant, pool.submit(run_memory_cell, os.path.join(root, variant), cell)) for variant, cell in jobs]
+        for variant, future in futures:
+            records.append({"part": part, "variant": variant, "options": DRIVE_VARIANTS[variant], **future.result()})
+            print(json.dumps(records[-1]), flush=True)
+    return records
+
+
 def shares(counts: dict[str, int]) -> dict[str, float]:
     total = sum(counts.values())
     return {mode: round(count / total, 3) if total else 0.0 for mode, count in counts.items()}
 
 
-def committed_one_step(methods: list[str], seeds: int) -> list[dict]:
-    """The committed reproduction's DriveStraight cells (the one-step variant, which CPU training reproduces
+def committed_one_step(methods: list[str], seeds: int, tasks: tuple[str, ...] = ("DriveStraight",)) -> list[dict]:
+    """The committed reproduction's cells of `tasks` (the one-step variant, which CPU training reproduces
     exactly), as this script's records; their demonstrations' modes are filled in from the runs of the same seeds."""
     records = []
     for path in COMMITTED:
         for entry in json.loads(path.read_text())["cells"]:
             cell, result = entry["cell"], entry["result"]
-            if cell["task"] == "DriveStraight" and cell["method"] in methods and cell["seed"] < seeds:
-                records.append({"part": "drive", "variant": "one-step", "options": {}, "task": "DriveStraight",
+            if cell["task"] in tasks and cell["method"] in methods and cell["seed"] < seeds:
+                records.append({"part": "drive", "variant": "one-step", "options": {}, "task": cell["task"],
                                 "method": cell["method"], "seed": cell["seed"], "successes": result["successes"],
                                 "episodes": result["episodes"], "modes": result["modes"], "committed": str(path.relative_to(ROOT))})
     return records
@@ -114,12 +128,7 @@ def drive(methods: list[str], seeds: int, workers: int, variants: list[str]) -> 
             if "latent_resample" in options and cell.method != "variational":
                 continue
             jobs.append((variant, dataclasses.replace(cell, policy_kwargs={**cell.policy_kwargs, **options})))
-    records = []
-    with tempfile.TemporaryDirectory() as root, ProcessPoolExecutor(workers) as pool:
-        futures = [(variant, pool.submit(run_drive_cell, os.path.join(root, variant), cell)) for variant, cell in jobs]
-        for variant, future in futures:
-            records.append({"part": "drive", "variant": variant, "options": DRIVE_VARIANTS[variant], **future.result()})
-            print(json.dumps(records[-1]), flush=True)
+    records = run_variant_cells("drive", jobs, workers)
     demonstrated = {r["seed"]: r["demonstration_modes"] for r in records}
     if "one-step" not in variants:
         records += [{**r, "demonstration_modes": demonstrated[r["seed"]]}
@@ -141,6 +150,38 @@ def drive(methods: list[str], seeds: int, workers: int, variants: list[str]) -> 
                               "modes": modes, "mode_shares": policy_shares, "demonstration_mode_shares": demo_shares,
                               "largest_share_gap": round(gap, 3), "styles_kept": gap <= TOLERANCE})
             print(json.dumps(summaries[-1]), flush=True)
+    return records + summaries
+
+
+def every_task(methods: list[str], seeds: int, workers: int, variants: list[str]) -> list[dict]:
+    """Each memory variant on every task of the reproduction, beside the committed one-step cells: whether an option
+    costs a task's best head success (pooled over seeds, 95% Wilson intervals)."""
+    from stochact.evaluation.evaluate import wilson_interval
+    from stochact.experiments.reproduce import TASKS, ReproduceConfig, plan
+
+    config = ReproduceConfig(tasks=tuple(TASKS), methods=tuple(methods), seeds=seeds, fidelity=False)
+    jobs = [(variant, dataclasses.replace(cell, policy_kwargs={**cell.policy_kwargs, **DRIVE_VARIANTS[variant]}))
+            for variant in variants for cell in plan(config)]
+    records = run_variant_cells("tasks", jobs, workers)
+    committed = committed_one_step(methods, seeds, tuple(TASKS))
+    summaries = []
+    for task in TASKS:
+        for method in methods:
+            intervals = {}
+            for variant in ("one-step", *variants):
+                source = committed if variant == "one-step" else records
+                cells = [r for r in source if r["task"] == task and r["method"] == method and r["variant"] == variant]
+                if cells:
+                    wins, total = sum(r["successes"] for r in cells), sum(r["episodes"] for r in cells)
+                    intervals[variant] = (wins, total, *wilson_interval(wins, total))
+            if "one-step" not in intervals:
+                continue
+            base_low, base_high = intervals["one-step"][2:]
+            for variant, (wins, total, low, high) in intervals.items():
+                summaries.append({"part": "tasks", "task": task, "method": method, "variant": variant, "seeds": seeds,
+                                  "episodes": total, "success": round(wins / total, 3), "ci95": [round(low, 3), round(high, 3)],
+                                  "below_one_step": high < base_low})
+                print(json.dumps(summaries[-1]), flush=True)
     return records + summaries
 
 
@@ -232,7 +273,7 @@ def state(methods: list[str], delay: int, steps: int, subtasks: int = 6) -> list
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=("cue", "drive", "cost", "state"), required=True)
+    parser.add_argument("--part", choices=("cue", "drive", "tasks", "cost", "state"), required=True)
     parser.add_argument("--methods", default=None, help=f"Comma-separated heads (cue default: {CUE_METHODS}).")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--delay", type=int, default=3, help="cue: steps between the cue and the answer.")
@@ -247,6 +288,8 @@ def main() -> None:
     elif args.part == "drive":
         records = drive((args.methods or "autoregressive,variational,joint").split(","), args.seeds, args.workers,
                         args.variants.split(","))
+    elif args.part == "tasks":
+        records = every_task((args.methods or "autoregressive").split(","), args.seeds, args.workers, args.variants.split(","))
     elif args.part == "state":
         records = state((args.methods or "joint,variational,autoregressive").split(","), args.delay, args.steps)
     else:

@@ -45,7 +45,8 @@ def main() -> None:
             continue
         demos, info = load_demonstrations(ensure_dataset(args.out, cell))
         run_dir = args.out / "runs" / f"{cell.task}-{cell.method}-seed{cell.seed}"
-        policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, **cell.policy_kwargs)
+        policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, demonstrations=demos,
+                                     **cell.policy_kwargs)
         start = time.perf_counter()
         history = stochact.train(
             policy, demos, steps=cell.steps, seed=cell.seed, progress=False, episode_index=info.episode_index(),

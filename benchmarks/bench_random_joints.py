@@ -54,7 +54,8 @@ def run(kind: str, index: int, method: str, steps: int, policy_kwargs: dict) -> 
 
     problem = make_problem(kind, index)
     start = time.perf_counter()
-    policy = stochact.make_policy(method, problem.observation_space, problem.action_space, seed=0, **policy_kwargs)
+    policy = stochact.make_policy(method, problem.observation_space, problem.action_space, seed=0, demonstrations=problem.demonstrations,
+                                 **policy_kwargs)
     stochact.train(policy, problem.demonstrations, steps=steps, batch_size=128, seed=0, progress=False)
     record = {"problem": problem.name, "method": method, "train_s": round(time.perf_counter() - start, 1)}
     if policy_kwargs:

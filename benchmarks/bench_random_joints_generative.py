@@ -58,7 +58,8 @@ def main() -> None:
             truth = problem.measure(GroundTruth(problem, seed + 1), samples_per_probe=args.samples_per_probe)
             print(json.dumps({**common, "method": "truth", **truth}), flush=True)
             for method in args.methods.split(","):
-                trained = stochact.make_policy(method, problem.observation_space, problem.action_space)
+                trained = stochact.make_policy(method, problem.observation_space, problem.action_space,
+                                                demonstrations=problem.demonstrations)
                 start = time.perf_counter()
                 stochact.train(trained, problem.demonstrations, steps=args.train_steps, seed=0, progress=False)
                 train_s = time.perf_counter() - start

@@ -168,9 +168,10 @@ def run_cell(suite_name: str, variant: str, method: str, seed: int, data: tuple,
     probe.close()
     allowed = stochact.policy_options(method)
     kwargs = {k: v for k, v in overrides.items() if k in allowed}
-    policy = stochact.make_policy(method, observation_space, action_space, seed=seed, **kwargs)
+    demos = stochact.Demonstrations(observations, actions)
+    policy = stochact.make_policy(method, observation_space, action_space, seed=seed, demonstrations=demos, **kwargs)
     start = time.perf_counter()
-    stochact.train(policy, stochact.Demonstrations(observations, actions), steps=args.steps, seed=seed,
+    stochact.train(policy, demos, steps=args.steps, seed=seed,
                    progress=False, episode_index=episode_index)
     train_s = time.perf_counter() - start
     success = SuccessConfig(reward_threshold=suite.success_threshold)

@@ -91,7 +91,7 @@ def read_rate(demos, policy, steps: int, batch_size: int, config: StreamingConfi
 
 def train_rate(demos, info, steps: int, batch_size: int, config: StreamingConfig) -> float:
     """Samples/s of `stochact.train` from the second step on (the first includes starting the workers)."""
-    policy = stochact.make_policy("independent", info.observation_space, info.action_space)
+    policy = stochact.make_policy("independent", info.observation_space, info.action_space, demonstrations=demos)
     history = stochact.train(policy, demos, steps=steps + 1, batch_size=batch_size, log_every=1, progress=False, streaming=config)
     first, last = history[0], history[-1]
     elapsed = (last["step"] + 1) * batch_size / last["samples_per_s"] - batch_size / first["samples_per_s"]

@@ -35,7 +35,8 @@ def score_cell(data: Path, cell, decay: float) -> dict:
 
     torch.set_num_threads(1)
     demos, info = load_demonstrations(ensure_dataset(data, cell))
-    policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, **cell.policy_kwargs)
+    policy = stochact.make_policy(cell.method, info.observation_space, info.action_space, seed=cell.seed, demonstrations=demos,
+                                 **cell.policy_kwargs)
     step, averages = policy.head.training_step, []
 
     def training_step(*args, **kwargs):

@@ -352,7 +352,7 @@ def our_latency_ms(dataset: Path, method: str, policy_kwargs: dict[str, Any]) ->
 
     torch.set_num_threads(1)
     demos, info = load_demonstrations(dataset)
-    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=0, **policy_kwargs)
+    policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=0, demonstrations=demos, **policy_kwargs)
     policy.eval()
     generator = torch.Generator().manual_seed(0)
     batch_of_one = (lambda o: {k: v[None] for k, v in o.items()}) if isinstance(demos.observations, dict) else (lambda o: o[None])

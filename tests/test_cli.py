@@ -165,7 +165,7 @@ def test_a_batch_larger_than_the_dataset_is_refused_with_its_size(tmp_path, grid
     samples = json.loads((grid_run / "run" / "run.json").read_text())["task"]["samples"]
     _assert_one_line_error(
         _run("train", grid_run / "grid.hdf5", "--policy.method", "independent", "--training.batch_size", 20_000_000, "--out", tmp_path / "r"),
-        f"training.batch_size 20000000 is larger than", f"{samples} samples; pass at most 64",
+        "training.batch_size 20000000 is larger than", f"{samples} samples; pass at most 64",
     )
     assert not any((tmp_path / "r").iterdir())
 

@@ -5,7 +5,6 @@ declared bound), never in a traceback. Run in-process, each case with a budget o
 
 from __future__ import annotations
 
-import json
 import traceback
 
 import pytest

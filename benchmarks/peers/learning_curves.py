@@ -192,7 +192,7 @@ def run_ours(method: str, dataset: Path, work: Path, seed: int, args: argparse.N
     copier.start()
     try:
         demos, info = load_demonstrations(dataset)
-        policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed)
+        policy = stochact.make_policy(method, info.observation_space, info.action_space, seed=seed, demonstrations=demos)
         stochact.train(policy, demos, steps=args.our_steps, batch_size=BATCH_SIZE, seed=seed, progress=False,
                        episode_index=info.episode_index(), checkpoint_dir=run, checkpoint_every=every)
         copier.finish()

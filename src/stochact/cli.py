@@ -260,7 +260,8 @@ def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
         training=dataclasses.replace(training, batch_size=batch_size),
     )
     training = run.training
-    policy = build_policy(run.policy, info.observation_space, info.action_space, seed=training.seed)
+    policy = build_policy(run.policy, info.observation_space, info.action_space, training.seed, demos.actions)
+    run = dataclasses.replace(run, policy=policy.config)  # settled against the dataset
     history = stochact.train(
         policy, demos, **training.train_options(), log_path=out / METRICS_FILE, progress=command.progress,
         episode_index=info.episode_index(), validation=training.validation(info.env_args), checkpoint_dir=out,
@@ -270,7 +271,6 @@ def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
         return run, None, len(demos)
     policy.save(out)
     typer.echo(f"actions: {policy.action_bins.describe()}")  # exact bins, smooth bins with their position, values
-    run = dataclasses.replace(run, policy=policy.config)  # with what the head settled at the first fit
     task = task_record(info, dataset, len(demos))
     for folder in (out, out / BEST):
         if folder.is_dir() and not folder.is_symlink():  # a `best` of this run is a folder of its own

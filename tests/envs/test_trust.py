@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gymnasium import spaces
 
 from stochact.data.formats import load_dataset
 from stochact.data.hdf5 import DemoWriter, load_demonstrations

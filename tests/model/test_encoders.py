@@ -2,7 +2,6 @@
 their random-shift augmentation."""
 
 import copy
-import json
 
 import numpy as np
 import pytest

@@ -211,3 +211,24 @@ def test_demonstrations_too_extreme_to_standardise_are_named():
     observations[:, 1] = torch.tensor([3e38, -3e38, 3e38, 3e38])
     with pytest.raises(ValueError, match="vector observation entry 1 cannot be standardised \\(largest magnitude 3e\\+38\\)"):
         policy.fit_normalization({None: observations}, torch.zeros(4, 2))
+
+
+@pytest.mark.parametrize("keyboard", [True, False], ids=["keyboard_values", "smooth_values"])
+@pytest.mark.parametrize("method", stochact.methods())
+def test_every_choice_is_settled_before_the_build_and_training_changes_no_config(method, keyboard, tmp_path):
+    box = spaces.Box(0.0, 1.0, (2,), np.float32)
+    if method == "joint":
+        box = spaces.MultiDiscrete([3, 2])  # the joint head takes categorical actions only
+    rng = np.random.default_rng(0)
+    if isinstance(box, spaces.MultiDiscrete):
+        actions = rng.integers(0, box.nvec, size=(64, 2))
+    else:
+        actions = (rng.choice([0.0, 0.5, 1.0], (64, 2)) if keyboard else rng.uniform(0, 1, (64, 2))).astype(np.float32)
+    demos = stochact.Demonstrations(rng.uniform(-1, 1, (64, 3)).astype(np.float32), actions)
+    policy = stochact.make_policy(method, OBS, box, demonstrations=demos, hidden_sizes=(16,))
+    settled = json.dumps(dataclasses.asdict(policy.config))
+    assert '"auto"' not in settled  # what "auto" stood for is written down
+    stochact.train(policy, demos, steps=2, batch_size=16, progress=False)
+    assert json.dumps(dataclasses.asdict(policy.config)) == settled
+    loaded = stochact.load_policy(policy.save(tmp_path / "policy"))
+    assert loaded.config == policy.config

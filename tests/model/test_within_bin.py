@@ -63,9 +63,9 @@ def test_few_valued_actions_are_bit_identical_to_plain_bins(method):
     data = demos(smooth=False)
     samples = []
     for within in ("learned", "median"):
-        policy = stochact.make_policy(method, OBS, ACTIONS, seed=0, within_bin=within, **SMALL)
-        stochact.train(policy, data, steps=30, progress=False)
+        policy = stochact.make_policy(method, OBS, ACTIONS, seed=0, demonstrations=data, within_bin=within, **SMALL)
         assert policy.head.config.within_bin_dims == ()
+        stochact.train(policy, data, steps=30, progress=False)
         samples.append(policy.sample(data.observations[:64], generator=torch.Generator().manual_seed(0)))
         state = {k: v.clone() for k, v in policy.state_dict().items()}
         samples.append(state)
@@ -86,9 +86,13 @@ def test_smooth_dimensions_stay_plain_bins_by_default():
 @pytest.mark.parametrize("method", ["independent", "autoregressive"])
 def test_smooth_dimensions_are_drawn_inside_their_bins_and_saved(method, tmp_path):
     data = demos(smooth=True)
-    policy = stochact.make_policy(method, OBS, ACTIONS, seed=0, within_bin="learned", **SMALL)
-    stochact.train(policy, data, steps=200, progress=False)
+    with pytest.raises(ValueError, match="only the demonstrations show"):
+        stochact.make_policy(method, OBS, ACTIONS, within_bin="learned", **SMALL)
+    policy = stochact.make_policy(method, OBS, ACTIONS, seed=0, demonstrations=data, within_bin="learned", **SMALL)
     assert policy.head.config.within_bin_dims == (0,)  # the smooth dimension only; the two-valued one stays exact
+    settled = policy.config
+    stochact.train(policy, data, steps=200, progress=False)
+    assert policy.config == settled
     draws = policy.sample(data.observations[:200], generator=torch.Generator().manual_seed(0))
     assert set(np.unique(draws[:, 1])) <= {-1.0, 1.0}
     medians = policy.action_bins.values[0].numpy()

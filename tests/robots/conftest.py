@@ -1,6 +1,5 @@
 """The simulated Dobot on a pty and a camera fed from a recorded video."""
 
-import os
 from pathlib import Path
 
 import numpy as np

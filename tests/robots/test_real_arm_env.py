@@ -14,13 +14,12 @@ from typer.testing import CliRunner
 import stochact
 from stochact.data.hdf5 import DemoWriter, load_demonstrations
 from stochact.robots import RobotError
-from stochact.robots.camera import OpenCVCamera
 from stochact.robots.drive import drive_arm
 from stochact.robots.env import make_arm_env
 from stochact.teleop.inputs import ArmMapper, Command, Controls
 from stochact.teleop.session import Recorder
 
-from tests.robots.conftest import ENV_ID, FAST, VIDEO_SIZE
+from tests.robots.conftest import ENV_ID, FAST
 
 # +x three steps, -y two steps while closing the gripper, then up one.
 SCRIPT = [[2, 1, 1, 0]] * 3 + [[1, 0, 1, 1]] * 2 + [[1, 1, 2, 1]]

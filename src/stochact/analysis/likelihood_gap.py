@@ -120,12 +120,13 @@ def _cross_fitted_scores(features, actions, action_space, folds, config: Likelih
             log_prob = np.empty(len(actions))
             for fold in range(config.folds):
                 fit, held = folds != fold, folds == fold
+                fitted = Demonstrations(features[fit], actions[fit])
                 policy = make_policy(
-                    method, observation_space, action_space, seed=config.seed,
+                    method, observation_space, action_space, seed=config.seed, demonstrations=fitted,
                     trunk_sizes=(config.hidden,), feature_dim=config.hidden, continuous="bins",
                 )
                 train(
-                    policy, Demonstrations(features[fit], actions[fit]), steps=config.steps,
+                    policy, fitted, steps=config.steps,
                     batch_size=config.batch_size, seed=config.seed, progress=False,
                 )
                 joint_bins = float(np.prod([d.size for d in policy.action_bins.head_spec.dims]))

@@ -340,7 +340,7 @@ def run_cell(out: Path, cell: Cell, dataset: Path, checkpoint_every: int = DEFAU
     if done == cell.steps:
         policy = stochact.load_policy(training / LAST)
     else:
-        policy = build_policy(run.policy, info.observation_space, info.action_space, seed=run.training.seed)
+        policy = build_policy(run.policy, info.observation_space, info.action_space, run.training.seed, demos.actions)
         stochact.train(
             policy, demos, **run.training.train_options(),
             log_path=directory / "metrics.jsonl", progress=False, checkpoint_dir=training, resume=done is not None,

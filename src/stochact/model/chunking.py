@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from stochact.model.history import ObservationHistory, episode_bounds
+from stochact.model.previous_actions import PreviousActions
 from stochact.model.recurrent import CarriedContext
 from stochact.model.spaces import ActionSpec, Observation
 
@@ -39,14 +40,15 @@ class ChunkedPolicy(Protocol):
     @property
     def keeps_episode_latent(self) -> bool: ...
 
-    def frame_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]: ...
+    def frame_tensors(self, observations: Observation, previous: Any = None) -> dict[str | None, torch.Tensor]: ...
 
     def to_model_chunks(self, values: torch.Tensor) -> np.ndarray: ...
 
     def sample(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray: ...
 
     def draw_chunks(
-        self, observations: Observation, generator: torch.Generator | None = None, latent: torch.Tensor | None = None
+        self, observations: Observation, generator: torch.Generator | None = None, latent: torch.Tensor | None = None,
+        previous: Any = None,
     ) -> np.ndarray: ...
 
     def draw_latent(self, observations: Observation, generator: torch.Generator | None = None) -> torch.Tensor: ...
@@ -131,7 +133,8 @@ class ChunkActor:
     whether or not the slot draws. A head that keeps one latent per episode (`Policy.keeps_episode_latent`) gets
     each slot's, drawn at the slot's first step after a reset. A recurrent encoder (`EncoderConfig.recurrent`)
     carries each slot's hidden states from step to step instead (`stochact.model.recurrent.CarriedContext`),
-    restarted at the slot's reset.
+    restarted at the slot's reset. A policy that reads its previous actions (`EncoderConfig.previous_actions`) gets
+    the ones each slot executed since its reset (`stochact.model.previous_actions`).
     """
 
     def __init__(self, policy: ChunkedPolicy, num_envs: int):
@@ -148,6 +151,8 @@ class ChunkActor:
         self._history = ObservationHistory(policy.n_obs_steps, num_envs) if policy.n_obs_steps > 1 and not recurrent else None
         # A head that keeps one latent per episode (`Policy.keeps_episode_latent`) draws it at each slot's first step.
         self._latents: list[torch.Tensor | None] | None = [None] * num_envs if policy.keeps_episode_latent else None
+        previous = policy.config.encoder.previous_actions
+        self._previous = PreviousActions(previous, len(policy.action_spec), num_envs) if previous else None
 
     def reset(self, slot: int) -> None:
         """Forget `slot`'s pending actions and observations: its env starts a new episode, so its next `act` draws a
@@ -159,6 +164,8 @@ class ChunkActor:
             self._history.reset(slot)
         if self._latents is not None:
             self._latents[slot] = None
+        if self._previous is not None:
+            self._previous.reset(slot)
 
     def act(self, observations: Observation, generator: torch.Generator | None = None) -> np.ndarray:
         """One action per slot for the batch of `num_envs` observations, in the action space's dtype and layout."""
@@ -178,6 +185,8 @@ class ChunkActor:
                 kept = self._live(slot) if self.config.temporal_ensemble is not None else []
                 self._chunks[slot] = [*kept, (0, chunk)]
         actions = np.stack([self._action(self._live(slot)) for slot in range(self.num_envs)])  # (num_envs, D)
+        if self._previous is not None:
+            self._previous.record(actions)
         self._chunks = [[(age + 1, chunk) for age, chunk in chunks] for chunks in self._chunks]
         return self.policy.action_spec.from_model(actions)
 
@@ -195,6 +204,8 @@ class ChunkActor:
                     self._latents[due[i]] = drawn
             latent = torch.stack([self._latents[slot] for slot in due])
         extra = {} if latent is None else {"latent": latent}  # only the heads that keep a latent take one
+        if self._previous is not None:
+            extra["previous"] = self._previous.inputs(due)
         if self._context is None:
             return policy.draw_chunks(inputs, generator, **extra)
         return policy.to_model_chunks(policy.head.sample(inputs, generator, **extra))

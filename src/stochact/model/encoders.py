@@ -91,6 +91,10 @@ class EncoderConfig:
     None: 10, robomimic's BC-RNN horizon. Only with `recurrent`."""
     recurrent_hidden: int = 128
     """Width of the recurrent encoder's hidden state."""
+    previous_actions: int = 0
+    """K: the episode's last K actions the encoder also reads, taken from the demonstrations in training and the
+    policy's own at rollout (`stochact.model.previous_actions`), so that a choice no observation shows again (a
+    demonstrator's speed for the whole run) is kept. 0: none. Not with `n_obs_steps` > 1 or `recurrent`."""
 
     def __post_init__(self) -> None:
         self.trunk_sizes = layer_sizes("trunk_sizes", self.trunk_sizes, allow_empty=True)
@@ -113,6 +117,12 @@ class EncoderConfig:
             raise ValueError(f"n_obs_steps must be a whole number >= 1 (1: the current observation only), got {self.n_obs_steps!r}")
         self.n_obs_steps = int(self.n_obs_steps)
         self._check_recurrent()
+        if not isinstance(self.previous_actions, numbers.Integral) or isinstance(self.previous_actions, bool) or not 0 <= self.previous_actions <= 64:
+            raise ValueError(f"previous_actions must be a whole number in [0, 64] (0: none), got {self.previous_actions!r}")
+        self.previous_actions = int(self.previous_actions)
+        if self.previous_actions and self.n_obs_steps > 1:
+            raise ValueError(f"previous_actions={self.previous_actions} works with n_obs_steps=1 and no recurrent encoder; "
+                             f"got n_obs_steps={self.n_obs_steps}" + (" (recurrent)" if self.recurrent else ""))
         self.ignore = tuple(str(entry) for entry in self.ignore)
         for entry in self.ignore:
             if IGNORE_ENTRY.fullmatch(entry) is None:
@@ -290,6 +300,11 @@ GOAL_KEYS = ("desired_goal", "achieved_goal")
 """The keys of a Gymnasium-Robotics goal env's observation that `EncoderConfig.goal_difference` subtracts."""
 
 
+PREVIOUS_ACTIONS = "previous_actions"
+"""The entry under which the encoder reads the episode's previous actions (`EncoderConfig.previous_actions`,
+`stochact.model.previous_actions`); an observation space may not use the name for one of its own."""
+
+
 class ObservationEncoder(nn.Module):
     """Any supported observation -> (B, feature_dim), with vector normalisation held as buffers.
 
@@ -299,10 +314,14 @@ class ObservationEncoder(nn.Module):
     inputs in order instead and the trunk reads its last hidden state (`stochact.model.recurrent`).
     """
 
-    def __init__(self, spec: ObservationSpec, config: EncoderConfig):
+    def __init__(self, spec: ObservationSpec, config: EncoderConfig, action_dims: int):
         super().__init__()
         self.spec = spec
         self.config = config
+        # K previous actions of D numbers, each with a flag that it exists (`stochact.model.previous_actions`).
+        self.previous_width = config.previous_actions * (action_dims + 1)
+        if self.previous_width and PREVIOUS_ACTIONS in {f.key for f in spec.fields}:
+            raise ValueError(f"previous_actions needs the observation entry {PREVIOUS_ACTIONS!r}, which the observation space already has")
         self.image_keys = [f.key for f in spec.fields if f.kind == "image"]
         self.vector_keys = [f.key for f in spec.fields if f.kind == "vector"]
         shapes = {f.key: f.shape for f in spec.fields if f.kind == "vector"}
@@ -312,7 +331,7 @@ class ObservationEncoder(nn.Module):
         kept = kept_columns([(f.key, f.shape[0]) for f in spec.fields if f.kind == "vector"], config.ignore)
         # Only a policy that ignores something pays for the column gather on every forward pass.
         self.register_buffer("kept_columns", torch.tensor(kept) if config.ignore else None, persistent=False)
-        vector_width = len(kept)
+        vector_width = len(kept) + self.previous_width
         if self.goal_keys is not None:
             vector_width += shapes[GOAL_KEYS[0]][0]
         self.register_buffer("obs_mean", torch.zeros(vector_width))
@@ -343,6 +362,8 @@ class ObservationEncoder(nn.Module):
         if self.goal_keys is not None:
             desired, achieved = self.goal_keys
             parts.append(observations[desired] - observations[achieved])
+        if self.previous_width:
+            parts.append(observations[PREVIOUS_ACTIONS])
         if not parts:
             batch = len(next(iter(observations.values())))
             return torch.zeros(batch, 0, device=self.obs_mean.device)

@@ -38,8 +38,11 @@ def episode_bounds(episode_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def check_windows(config: EncoderConfig, episode_index: np.ndarray | None) -> None:
     """Refuse training data the encoder's windows cannot be cut from, naming the option that asks for them: a
-    window of H > 1 observations (`n_obs_steps`) or a recurrent encoder needs each row's episode, and a recurrent
+    window of H > 1 observations (`n_obs_steps`), a recurrent encoder or the previous actions need each row's episode, and a recurrent
     encoder's `seq_length` must fit in the shortest episode (its GRU would otherwise learn mostly from padding)."""
+    if config.previous_actions and episode_index is None:
+        raise ValueError(f"previous_actions {config.previous_actions} needs the episode boundaries: "
+                         "pass episode_index=info.episode_index()")
     option = f"seq_length {config.seq_length} (recurrent={config.recurrent!r})" if config.recurrent else f"n_obs_steps {config.n_obs_steps}"
     if config.n_obs_steps == 1 and not config.recurrent:
         return

@@ -11,7 +11,7 @@ import dataclasses
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import safetensors.torch
@@ -23,11 +23,16 @@ from stochact.data.checks import load_json
 from stochact.model.action_bins import ActionBins
 from stochact.model.chunking import ChunkActor
 from stochact.model.config import PolicyConfig, from_json, policy_config, to_json
-from stochact.model.encoders import ObservationEncoder, check_statistics
+from stochact.model.encoders import PREVIOUS_ACTIONS, ObservationEncoder, check_statistics
 from stochact.model.heads import head_class
+from stochact.model.heads.base import BinsShown
 from stochact.model.spaces import ActionSpec, Observation, ObservationSpec, preview, space_from_json, space_to_json
 from stochact.outputs import atomic_path, write_text
 from stochact.version import __version__
+
+if TYPE_CHECKING:
+    from stochact.data.demonstrations import Demonstrations
+    from stochact.data.streaming import StreamingDemonstrations
 
 CHECKPOINT_FORMAT = "stochact-policy/2"
 """The checkpoint format this version writes and reads; a file in another format is refused, not upgraded."""
@@ -54,17 +59,16 @@ class Policy(nn.Module):
 
     def __init__(self, config: PolicyConfig, observation_space: spaces.Space, action_space: spaces.Space):
         super().__init__()
-        head_type = head_class(config.method)
+        config = settle_config(config, action_space)  # a settled config comes back unchanged
         self.config = config
         self.observation_space = observation_space
         self.action_space = action_space
         self.obs_spec = ObservationSpec(observation_space)
         self.action_spec = ActionSpec(action_space)
-        use_bins = config.action.continuous == "bins" or (config.action.continuous == "auto" and head_type.takes_bins)
-        self.action_bins = ActionBins(self.action_spec, config.action, use_bins)
+        self.action_bins = ActionBins(self.action_spec, config.action, config.action.continuous == "bins")
         head_spec = self.action_bins.head_spec.repeated(self.chunk_size)
-        self.encoder = ObservationEncoder(self.obs_spec, config.encoder)
-        self.head = head_type(self.encoder.feature_dim, head_spec, config.head)
+        self.encoder = ObservationEncoder(self.obs_spec, config.encoder, len(self.action_spec))
+        self.head = head_class(config.method)(self.encoder.feature_dim, head_spec, config.head)
         # Continuous head dimensions are standardised with the demonstrations' statistics; categorical ones pass.
         self.register_buffer("action_mean", torch.zeros(len(head_spec)))
         self.register_buffer("action_std", torch.ones(len(head_spec)))
@@ -87,15 +91,17 @@ class Policy(nn.Module):
     def n_obs_steps(self) -> int:
         return self.config.encoder.n_obs_steps
 
-    def observation_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]:
-        """Validate a numpy batch and move it to the policy's device (images stay uint8).
+    def observation_tensors(self, observations: Observation, previous: Any = None) -> dict[str | None, torch.Tensor]:
+        """Validate a numpy batch and move it to the policy's device (images stay uint8). A policy that reads its
+        previous actions (`EncoderConfig.previous_actions`) gets them as `previous` (B, K * (D + 1)) in the layout of
+        `stochact.model.previous_actions`; without them each row is read as an episode's first step.
 
         A policy that reads H > 1 observations (`n_obs_steps`) takes windows (B, H, *obs), oldest first, and
         returns them as (B, H, ...) tensors; a batch of single observations (B, *obs) is read as each episode's
         first step, its window that observation repeated (`stochact.model.history`).
         """
         if self.n_obs_steps == 1:
-            return {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
+            return self.frame_tensors(observations, previous)
         first, space = observations, self.observation_space
         if isinstance(observations, dict) and self.obs_spec.is_dict:
             key = next(iter(space.spaces))
@@ -109,9 +115,19 @@ class Policy(nn.Module):
         frames = _map_observations(observations, lambda value: np.reshape(value, (batch * steps, *np.shape(value)[2:])))
         return {key: value.reshape(batch, steps, *value.shape[1:]) for key, value in self.frame_tensors(frames).items()}
 
-    def frame_tensors(self, observations: Observation) -> dict[str | None, torch.Tensor]:
+    def frame_tensors(self, observations: Observation, previous: Any = None) -> dict[str | None, torch.Tensor]:
         """`observation_tensors` of one observation per row, whatever `n_obs_steps`: (B, ...) tensors."""
-        return {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
+        tensors = {key: torch.as_tensor(value, device=self.device) for key, value in self.obs_spec.batch(observations).items()}
+        if width := self.encoder.previous_width:
+            batch = len(next(iter(tensors.values())))
+            if previous is None:
+                tensors[PREVIOUS_ACTIONS] = torch.zeros(batch, width, device=self.device)
+            else:
+                previous = torch.as_tensor(previous, dtype=torch.float32, device=self.device)
+                if previous.shape != (batch, width):
+                    raise ValueError(f"previous actions must have shape ({batch}, {width}), got {tuple(previous.shape)}")
+                tensors[PREVIOUS_ACTIONS] = previous
+        return tensors
 
     def action_tensor(self, actions: Any) -> torch.Tensor:
         """Validate env-layout actions (B, *action), or chunks (B, H, *action) for chunk_size H > 1, and return
@@ -160,9 +176,6 @@ class Policy(nn.Module):
         self.action_mean.copy_(torch.where(continuous, mean, torch.zeros_like(mean)))
         self.action_std.copy_(torch.where(continuous, std, torch.ones_like(std)))
         if not self.fitted:
-            if self.action_bins.active:
-                self.head.adapt_to_bins(bool(self.action_bins.exact))
-                self.config = dataclasses.replace(self.config, head=self.head.config)
             with torch.no_grad():
                 self.head.initialize_from_data((head_actions - self.action_mean) / self.action_std)
             self.fitted.fill_(True)
@@ -179,11 +192,13 @@ class Policy(nn.Module):
 
     @torch.inference_mode()
     def draw_chunks(
-        self, observations: Observation, generator: torch.Generator | None = None, latent: torch.Tensor | None = None
+        self, observations: Observation, generator: torch.Generator | None = None, latent: torch.Tensor | None = None,
+        previous: Any = None,
     ) -> np.ndarray:
         """One chunk per observation of the batch, (B, H, D) floats in the model layout (see `to_model_chunks`);
-        given `latent` (a head that keeps one per episode, `draw_latent`), drawn with it."""
-        features = self.encoder(self.observation_tensors(observations))
+        given `latent` (a head that keeps one per episode, `draw_latent`), drawn with it; given `previous`, after
+        those actions (`observation_tensors`)."""
+        features = self.encoder(self.observation_tensors(observations, previous))
         if latent is None:
             return self.to_model_chunks(self.head.sample(features, generator))
         return self.to_model_chunks(self.head.sample(features, generator, latent=latent))
@@ -293,21 +308,55 @@ def _stack(observations: list[Observation]) -> Observation:
 
 
 def make_policy(
-    method: str, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0, **overrides: Any
+    method: str,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    seed: int = 0,
+    demonstrations: Demonstrations | StreamingDemonstrations | None = None,
+    **overrides: Any,
 ) -> Policy:
     """Build a policy; `overrides` set fields of `EncoderConfig`, `ActionConfig`, `ChunkConfig` or the method's head
     config by name (e.g. `chunk_size=8`), each name owned by one of them (`stochact.model.config.policy_config`).
+    Given the `demonstrations` it will be trained on, the choices left to the data are settled from them first
+    (`settle_config`); without them, from the spaces alone.
 
     Weights are initialised from `seed` without touching the caller's global torch RNG.
     """
-    return build_policy(policy_config(method, **overrides), observation_space, action_space, seed)
+    actions = None if demonstrations is None else demonstrations.actions
+    return build_policy(policy_config(method, **overrides), observation_space, action_space, seed, actions)
 
 
-def build_policy(config: PolicyConfig, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0) -> Policy:
-    """The policy `config` describes, its weights initialised from `seed` without touching the global torch RNG."""
+def build_policy(
+    config: PolicyConfig, observation_space: spaces.Space, action_space: spaces.Space, seed: int = 0,
+    actions: Any = None,
+) -> Policy:
+    """The policy `config` describes, settled against the demonstrated `actions` (env layout) where given, its
+    weights initialised from `seed` without touching the global torch RNG."""
+    config = settle_config(config, action_space, actions)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return Policy(config, observation_space, action_space)
+
+
+def settle_config(config: PolicyConfig, action_space: spaces.Space, actions: Any = None) -> PolicyConfig:
+    """`config` with every choice it leaves to "auto" made, so that nothing about the architecture changes once it
+    is built: binned or plain continuous dimensions from the method, and, from the demonstrated `actions` (env
+    layout) where given, what the head settles from data (keyboard-like bins, the smooth dimensions). A settled
+    config comes back unchanged."""
+    head_type = head_class(config.method)
+    action = config.action
+    if action.continuous == "auto":
+        action = dataclasses.replace(action, continuous="bins" if head_type.takes_bins else "values")
+    spec = ActionSpec(action_space)
+    bins = ActionBins(spec, action, action.continuous == "bins")  # buffers only: building it draws no weights
+    shown = BinsShown(exact=None, smooth_dims=() if action.within_bin == "median" or not bins.active else None)
+    if bins.active and actions is not None:
+        bins.fit(torch.as_tensor(spec.to_model(actions)))
+        width, chunk = len(bins.head_spec), config.chunking.chunk_size
+        smooth = tuple(step * width + bins.head_index[i] for step in range(chunk) for i in bins.smooth)
+        shown = BinsShown(exact=bool(bins.exact), smooth_dims=smooth)
+    head = head_type.settle(config.head, bins.head_spec.repeated(config.chunking.chunk_size), shown)
+    return dataclasses.replace(config, action=action, head=head)
 
 
 def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:

@@ -33,6 +33,7 @@ from stochact.data.batches import GlobalBatches
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.streaming import StreamingConfig, StreamingDemonstrations, streamed_batches
 from stochact.model.history import check_windows, history_rows
+from stochact.model.previous_actions import PREVIOUS_ACTIONS, demonstrated_previous_actions
 from stochact.outputs import write_text
 from stochact.model.policy import Policy
 from stochact.training.validation import ValidationConfig, Validator, split_episodes
@@ -251,8 +252,9 @@ class _InMemory:
     window = 1
 
     def __init__(self, policy: Policy, demos: Demonstrations, rows: np.ndarray | None, episode_index: np.ndarray | None):
-        self.observations = policy.frame_tensors(demos.observations)  # one row per observation, (N, ...)
         actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
+        previous = _previous_actions(policy, actions, episode_index)
+        self.observations = policy.frame_tensors(demos.observations, previous)  # one row per observation, (N, ...)
         num_observations = len(next(iter(self.observations.values())))
         if len(actions) != num_observations:
             raise ValueError(f"demonstrations have {num_observations} observations but {len(actions)} actions")
@@ -289,6 +291,17 @@ class _InMemory:
             yield {key: value[index] for key, value in observations.items()}, actions[index]
 
 
+def _previous_actions(policy: Policy, actions: torch.Tensor, episode_index: np.ndarray | None) -> torch.Tensor | None:
+    """Each dataset row's previous actions in its episode, (N, K * (D + 1)), for a policy that reads them
+    (`EncoderConfig.previous_actions`); None for one that does not."""
+    if not (count := policy.config.encoder.previous_actions):
+        return None
+    if episode_index is None or len(episode_index) != len(actions):
+        found = "none" if episode_index is None else f"{len(episode_index)} rows"
+        raise ValueError(f"previous_actions {count} needs the episode of each of the {len(actions)} rows (episode_index); got {found}")
+    return demonstrated_previous_actions(actions, episode_index, count)
+
+
 def _history_windows(policy: Policy, episode_index: np.ndarray | None, num_rows: int) -> torch.Tensor | None:
     """(N, H) rows of each dataset row's observation window for a policy with `n_obs_steps` H > 1; None for H = 1."""
     if policy.n_obs_steps == 1:
@@ -315,6 +328,9 @@ class _Streamed:
         vectors = {key: torch.as_tensor(values[self.training_rows], device=policy.device)
                    for key, values in demos.vector_observations().items()}
         actions = torch.as_tensor(policy.action_spec.to_model(demos.actions), device=policy.device)
+        self.previous = _previous_actions(policy, actions, episode_index)  # (N, K * (D + 1)) or None, in memory
+        if self.previous is not None:
+            vectors[PREVIOUS_ACTIONS] = self.previous[self.training_rows.to(policy.device)]
         self.targets = chunking.training_targets(actions, episode_index, policy.chunk_size)  # (N, D) or (N, H, D)
         policy.fit_normalization(vectors, self.targets[self.training_rows.to(policy.device)])
         self.targets = policy.to_head(self.targets)  # once, not per batch: the bins are fitted now
@@ -326,7 +342,8 @@ class _Streamed:
         row numbers)."""
         index = torch.as_tensor(rows)
         observations, _ = self.demos[index if self.windows is None else self.windows[index].flatten()]
-        tensors = self.policy.frame_tensors(observations)
+        previous = None if self.previous is None else self.previous[index.to(self.previous.device)]
+        tensors = self.policy.frame_tensors(observations, previous)
         return self._as_windows(tensors, len(index)), self.targets[index.to(self.policy.device)]
 
     def batches(self, sampler: GlobalBatches) -> Iterator[tuple[Batch, torch.Tensor]]:
@@ -337,6 +354,8 @@ class _Streamed:
         stream = streamed_batches(self.demos, policy.obs_spec, policy.action_spec, to_read, self.config, policy.device)
         try:
             for (observations, _), rows in zip(stream, to_target):
+                if self.previous is not None:  # n_obs_steps 1: one row per sample
+                    observations[PREVIOUS_ACTIONS] = self.previous[rows.to(policy.device)]
                 yield self._as_windows(observations, len(rows)), self.targets[rows.to(policy.device)]
         finally:
             stream.close()

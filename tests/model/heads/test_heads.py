@@ -143,13 +143,15 @@ def test_variational_decoder_for_binned_actions_is_settled_by_the_demonstrations
     rng = np.random.default_rng(0)
     observations = random_batch(VECTOR, 200, rng)
     actions = rng.choice([0.0, 0.3, 1.0], size=(200, 2)) if keyboard else rng.uniform(0.0, 1.0, size=(200, 2))
-    policy = stochact.make_policy("variational", VECTOR, CONTINUOUS, **SMALL)
-    assert policy.config.head.decoder == "auto"
-    stochact.train(policy, stochact.Demonstrations(observations, actions.astype(np.float32)), steps=3, batch_size=16, seed=0, progress=False)
+    data = stochact.Demonstrations(observations, actions.astype(np.float32))
+    assert type(stochact.make_policy("variational", VECTOR, CONTINUOUS, **SMALL).head.decoder) is AutoregressiveHead
+    policy = stochact.make_policy("variational", VECTOR, CONTINUOUS, demonstrations=data, **SMALL)
     expected = Factorized if keyboard else AutoregressiveHead
-    assert type(policy.head.decoder) is expected
-    assert policy.config.head.decoder == ("factorized" if keyboard else "autoregressive")
-    assert not any(name.startswith("_factorized_candidate") for name in policy.state_dict())
+    assert type(policy.head.decoder) is expected  # settled before the build, not at the first fit
+    settled = policy.config
+    assert settled.head.decoder == ("factorized" if keyboard else "autoregressive")
+    stochact.train(policy, data, steps=3, batch_size=16, seed=0, progress=False)
+    assert policy.config == settled and type(policy.head.decoder) is expected
     saved = policy.save(tmp_path / "policy")
     assert json.loads((saved / "policy.json").read_text())["policy"]["head"]["decoder"] == policy.config.head.decoder
     probe = observations[:5]

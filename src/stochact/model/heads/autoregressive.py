@@ -27,7 +27,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from stochact.model.heads.base import Head
+from stochact.model.heads.base import BinsShown, Head
 from stochact.model.heads.distributions import (
     dim_log_prob,
     draw_noise,
@@ -38,7 +38,7 @@ from stochact.model.heads.distributions import (
     param_size,
     sample_with_noise,
     sample_within_bin,
-    smooth_bin_dims,
+    settle_within_bin,
     within_bin_log_prob,
 )
 from stochact.model.heads.independent import IndependentConfig
@@ -107,7 +107,6 @@ class AutoregressiveHead(Head):
             for k in range(num_dims):
                 _linear_init(weight.data[k], bias.data[k], weight.shape[1])
 
-        self._smooth_bins = False  # set by `adapt_to_bins`: some binned dimension is smooth
         self.within_steps: list[int] = []  # generation steps of the dimensions whose position inside the bin is modelled
         self.within_weight: nn.Parameter | None = None  # (S, hidden, 2K), one per within-bin step
         self.within_bias: nn.Parameter | None = None  # (S, 2K)
@@ -161,15 +160,11 @@ class AutoregressiveHead(Head):
         params = self._teacher_forced(features, actions[:, list(self.order)])
         return {self.order[k]: p for k, (d, p) in enumerate(zip(self.dims, params)) if d.kind == "continuous"}
 
-    def adapt_to_bins(self, exact: bool) -> None:
-        # Smooth bins: the position inside them is settled from the demonstrations in `initialize_from_data`, next.
-        self._smooth_bins = not exact
+    @classmethod
+    def settle(cls, config: AutoregressiveConfig, spec: ActionSpec, shown: BinsShown) -> AutoregressiveConfig:
+        return settle_within_bin(config, shown, modelled=True)
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
-        dims = smooth_bin_dims(self.spec, actions) if self._smooth_bins else ()
-        if dims and not self.config.within_bin_dims:
-            self.config.within_bin_dims = dims
-            self._build_within()
         weight, bias = self.weights[-1].data, self.biases[-1].data  # (D, in, out), (D, out)
         for k, (i, dim) in enumerate(zip(self.order, self.dims)):
             if dim.kind == "continuous":

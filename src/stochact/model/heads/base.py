@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable, ClassVar, NamedTuple
 
 import torch
 from torch import nn
@@ -29,6 +29,18 @@ class HeadConfig:
         self.hidden_sizes = layer_sizes("hidden_sizes", self.hidden_sizes, allow_empty=False)
 
 
+class BinsShown(NamedTuple):
+    """What the demonstrations show about the binned action dimensions, for the choices a head settles from data
+    before it is built (`Head.settle`)."""
+
+    exact: bool | None
+    """Whether every binned dimension took at most one value per bin (keyboard-like demonstrations, whose bins are
+    categories in all but name); None when nothing is binned or no demonstrations were given."""
+    smooth_dims: tuple[int, ...] | None
+    """The head-layout dimensions whose position inside the bin reaches the head (`within_bin="learned"`); None when
+    that depends on demonstrations that were not given."""
+
+
 class Head(nn.Module, abc.ABC):
     """Maps encoder features to a distribution over joint actions.
 
@@ -51,11 +63,12 @@ class Head(nn.Module, abc.ABC):
     def check_supported(cls, spec: ActionSpec) -> None:
         """Raise ValueError if this head cannot model `spec` (override where a head is restricted)."""
 
-    def adapt_to_bins(self, exact: bool) -> None:
-        """Called once, at the first fit and before `initialize_from_data`, where continuous dimensions reach the head
-        binned: `exact` says that every one of them took at most one value per bin (keyboard-like demonstrations).
-        A head whose architecture depends on that settles it here and records the choice in `self.config`, which the
-        policy then saves; by default nothing depends on it."""
+    @classmethod
+    def settle(cls, config: HeadConfig, spec: ActionSpec, shown: BinsShown) -> HeadConfig:
+        """`config` with every choice it leaves to the data ("auto") made, for the head-layout `spec`; a head whose
+        architecture depends on such a choice overrides this. Called before the head is built, and again (changing
+        nothing) on a config that was settled already."""
+        return config
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
         """Data-dependent initialisation from the standardised head-layout demonstrations (B, D), once, before

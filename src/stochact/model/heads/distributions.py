@@ -10,6 +10,7 @@ x = features, and the variational decoder with x = [features, z].
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ from torch.nn import functional as F
 
 from stochact.model.action_bins import WITHIN_BIN_MAX, WITHIN_BIN_MIN
 from stochact.model.encoders import mlp
-from stochact.model.heads.base import HeadConfig
+from stochact.model.heads.base import BinsShown, HeadConfig
 from stochact.model.spaces import ActionDim, ActionSpec
 
 LOG_STD_MAX = 2.0
@@ -44,14 +45,15 @@ class MixtureConfig(HeadConfig):
     never did: truncating the tail drops the model's residual uncertainty and keeps every mode that carries real
     mass."""
 
-    within_bin_dims: tuple[int, ...] = ()
-    """Binned dimensions (head layout) whose position inside the bin the head models; settled from the demonstrations
-    at the first fit (the smooth dimensions, see `stochact.model.action_bins.ActionConfig.within_bin`) and saved
-    with the policy, so leave it empty."""
+    within_bin_dims: tuple[int, ...] | None = None
+    """Binned dimensions (head layout) whose position inside the bin the head models. None: settled from the
+    demonstrations before the head is built (the smooth dimensions under
+    `stochact.model.action_bins.ActionConfig.within_bin="learned"`, none otherwise) and saved with the policy."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self.within_bin_dims = tuple(int(i) for i in self.within_bin_dims)
+        if self.within_bin_dims is not None:
+            self.within_bin_dims = tuple(int(i) for i in self.within_bin_dims)
         if self.num_components < 1:
             raise ValueError(f"num_components must be >= 1, got {self.num_components}")
         if not 0 < self.top_p <= 1:
@@ -155,11 +157,19 @@ def sample_with_noise(
     return torch.addcmul(mu, log_std.clamp(math.log(config.min_std), LOG_STD_MAX).exp(), n)
 
 
-def smooth_bin_dims(spec: ActionSpec, actions: torch.Tensor) -> tuple[int, ...]:
-    """The binned dimensions of `actions` (head layout, (N, D)) whose coordinates carry a position inside the bin."""
-    return tuple(
-        i for i, d in enumerate(spec.dims) if d.binned and bool((actions[:, i] != actions[:, i].floor()).any())
-    )
+def settle_within_bin(config: MixtureConfig, shown: BinsShown, modelled: bool) -> MixtureConfig:
+    """`config` with `within_bin_dims` settled: the dimensions whose position inside the bin reaches the head where
+    the head models it (`modelled`), none where it reads the bin alone."""
+    if config.within_bin_dims is not None:
+        return config
+    if not modelled:
+        return dataclasses.replace(config, within_bin_dims=())
+    if shown.smooth_dims is None:
+        raise ValueError(
+            "within_bin='learned' models the position inside the bins of the smooth dimensions, which only the "
+            "demonstrations show: pass them (make_policy(..., demonstrations=demos)) or set within_bin_dims"
+        )
+    return dataclasses.replace(config, within_bin_dims=shown.smooth_dims)
 
 
 def within_bin_log_prob(params: torch.Tensor, target: torch.Tensor, min_std: float) -> torch.Tensor:
@@ -240,13 +250,6 @@ class Factorized(nn.Module):
         outputs = sum(2 * self.spec.dims[i].size for i in self.config.within_bin_dims)
         self.within = nn.Linear(last.in_features, outputs, device=last.weight.device)
         initialize_within_bin(self.within.weight.data, self.within.bias.data)
-
-    def enable_within_bin(self, actions: torch.Tensor) -> None:
-        """Model the position inside the bin of every dimension of `actions` (head layout) that carries one."""
-        dims = smooth_bin_dims(self.spec, actions)
-        if dims and not self.config.within_bin_dims:
-            self.config.within_bin_dims = dims
-            self._build_within()
 
     def params(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         return self.net(x).split(self.sizes, dim=-1)

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import torch
 
-from stochact.model.heads.base import Head
-from stochact.model.heads.distributions import Factorized, MixtureConfig
+from stochact.model.heads.base import BinsShown, Head
+from stochact.model.heads.distributions import Factorized, MixtureConfig, settle_within_bin
 from stochact.model.spaces import ActionSpec
 
 IndependentConfig = MixtureConfig
@@ -21,15 +21,12 @@ class IndependentHead(Head):
     def __init__(self, feature_dim: int, spec: ActionSpec, config: IndependentConfig):
         super().__init__(feature_dim, spec, config)
         self.distribution = Factorized(feature_dim, spec, config.hidden_sizes, config)
-        self._smooth_bins = False  # set by `adapt_to_bins`: some binned dimension is smooth
 
-    def adapt_to_bins(self, exact: bool) -> None:
-        # Smooth bins: the position inside them is settled from the demonstrations in `initialize_from_data`, next.
-        self._smooth_bins = not exact
+    @classmethod
+    def settle(cls, config: IndependentConfig, spec: ActionSpec, shown: BinsShown) -> IndependentConfig:
+        return settle_within_bin(config, shown, modelled=True)
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
-        if self._smooth_bins:
-            self.distribution.enable_within_bin(actions)
         self.distribution.initialize_from_data(actions)
 
     def loss(self, features, actions, progress):

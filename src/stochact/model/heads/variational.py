@@ -35,8 +35,16 @@ from torch.nn import functional as F
 
 from stochact.model.encoders import mlp
 from stochact.model.heads.autoregressive import AutoregressiveConfig, AutoregressiveHead
-from stochact.model.heads.base import Head
-from stochact.model.heads.distributions import Factorized, encode_actions, encoding_width, gumbel, normal, nucleus
+from stochact.model.heads.base import BinsShown, Head
+from stochact.model.heads.distributions import (
+    Factorized,
+    encode_actions,
+    encoding_width,
+    gumbel,
+    normal,
+    nucleus,
+    settle_within_bin,
+)
 from stochact.model.heads.independent import IndependentConfig
 from stochact.model.spaces import ActionSpec
 
@@ -72,8 +80,9 @@ class VariationalConfig(IndependentConfig):
     actions is a box, and a thin diagonal mode needs many values to be covered without spilling off it.
     "autoregressive": p(a_i | a_<i, o, z) (the autoregressive head's network with z at its input), which can follow
     such a mode within one value. "auto": factorized for categorical actions, and for continuous ones whose binned
-    demonstrations took one value per bin (keyboard-like: the bins are categories in all but name; settled at the
-    first fit and saved as the choice made); autoregressive for smooth continuous actions, binned or not. On random
+    demonstrations took one value per bin (keyboard-like: the bins are categories in all but name;
+    settled from the demonstrations before the head is built, and saved as the choice made; without demonstrations
+    such bins get the autoregressive decoder); autoregressive for smooth continuous actions, binned or not. On random
     continuous joints the factorized decoder spills off thin supports; on keyboard-valued actions it trains faster
     than the autoregressive one at the same success (docs/results/README.md, "The variational head's defaults" and
     "Continuous actions and bins")."""
@@ -130,10 +139,7 @@ class VariationalHead(Head):
     def __init__(self, feature_dim: int, spec: ActionSpec, config: VariationalConfig):
         super().__init__(feature_dim, spec, config)
         self.config: VariationalConfig = config
-        if config.latent == "auto":
-            self.latent = "gaussian" if all(d.kind == "continuous" for d in spec.dims) else "categorical"
-        else:
-            self.latent = config.latent
+        self.latent = config.latent
         size = config.latent_size
         posterior_out = size if self.latent == "categorical" else 2 * size
         self.posterior = mlp([feature_dim + encoding_width(spec.dims), *config.hidden_sizes, posterior_out])
@@ -146,16 +152,7 @@ class VariationalHead(Head):
             nn.init.normal_(self.embedding.weight)
         embedded = LATENT_EMBEDDING if self.embedding is not None else size
         decoder_input = feature_dim + embedded
-        decoder = config.decoder
-        if decoder == "auto":
-            decoder = "autoregressive" if spec.from_continuous else "factorized"
-        self.decoder = self._make_decoder(decoder, decoder_input)
-        # Every dimension categorical but some of them bins: whether those bins are categories in all but name (one
-        # demonstrated value each) is known only at the first fit, so the factorised decoder waits beside the
-        # autoregressive one until then (built last, so the other modules' initial weights do not depend on it).
-        self._factorized_candidate: Factorized | None = None
-        if config.decoder == "auto" and spec.from_continuous and spec.all_categorical:
-            self._factorized_candidate = self._make_decoder("factorized", decoder_input)
+        self.decoder = self._make_decoder(config.decoder, decoder_input)
 
     def _make_decoder(self, decoder: str, input_size: int) -> Factorized | AutoregressiveHead:
         if decoder == "autoregressive":
@@ -163,13 +160,17 @@ class VariationalHead(Head):
             return AutoregressiveHead(input_size, self.spec, AutoregressiveConfig(**shared))
         return Factorized(input_size, self.spec, self.config.hidden_sizes, self.config)
 
-    def adapt_to_bins(self, exact: bool) -> None:
-        if self._factorized_candidate is None:
-            return
-        if exact:
-            self.decoder = self._factorized_candidate
-        self._factorized_candidate = None
-        self.config = dataclasses.replace(self.config, decoder="factorized" if exact else "autoregressive")
+    @classmethod
+    def settle(cls, config: VariationalConfig, spec: ActionSpec, shown: BinsShown) -> VariationalConfig:
+        latent = config.latent
+        if latent == "auto":
+            latent = "gaussian" if all(d.kind == "continuous" for d in spec.dims) else "categorical"
+        decoder = config.decoder
+        if decoder == "auto":  # keyboard-like bins are categories in all but name
+            categories = spec.all_categorical and (not spec.from_continuous or bool(shown.exact))
+            decoder = "factorized" if categories else "autoregressive"
+        config = settle_within_bin(config, shown, modelled=False)
+        return dataclasses.replace(config, latent=latent, decoder=decoder)
 
     def initialize_from_data(self, actions: torch.Tensor) -> None:
         self.decoder.initialize_from_data(actions)
