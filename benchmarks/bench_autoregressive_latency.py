@@ -51,9 +51,9 @@ def interleaved(calls: dict[str, Callable[[], object]], rounds: int, block: int)
     return times
 
 
-def emit(figure: str, values: list[float], **labels: object) -> None:
-    print(json.dumps({"figure": figure, "value": round(statistics.median(values), 1), "min": round(min(values), 1),
-                      "max": round(max(values), 1), "rounds": len(values), **labels}), flush=True)
+def emit(figure: str, values: list[float], digits: int = 1, **labels: object) -> None:
+    print(json.dumps({"figure": figure, "value": round(statistics.median(values), digits), "min": round(min(values), digits),
+                      "max": round(max(values), digits), "rounds": len(values), **labels}), flush=True)
 
 
 def matrix_vector_calls(head: torch.nn.Module, method: str, features: torch.Tensor) -> Callable[[], object]:
@@ -135,11 +135,11 @@ def main() -> None:
         emit(figure, values, method=method, torch=torch.__version__)
     for figure in ("policy_sample_us", "matrix_vector_us"):
         ratios = [a / i for a, i in zip(times[f"{figure}/autoregressive"], times[f"{figure}/independent"])]
-        emit(f"{figure}_autoregressive_over_independent", ratios)
+        emit(f"{figure}_autoregressive_over_independent", ratios, digits=3)
     extra = times["matrix_vector_us/autoregressive"], times["matrix_vector_us/independent"]
     independent = times["policy_sample_us/independent"]
     floors = [(i + a - b) / i for i, a, b in zip(independent, *extra)]  # the independent policy plus the extra products
-    emit("ratio_floor_from_matrix_vector_products", floors)
+    emit("ratio_floor_from_matrix_vector_products", floors, digits=3)
     if args.compile:
         eager, compiled = compiled_loop(policies["autoregressive"].head, features)
         with torch.no_grad():
