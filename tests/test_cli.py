@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import h5py
 import pytest
 from typer.testing import CliRunner
 
+import stochact
 from stochact.cli import app
 from stochact.data.collect import collect
 from tests.gridworld import make_grid_expert
@@ -211,3 +213,21 @@ def test_non_finite_float_options_are_refused(tmp_path, grid_run):
         shown = " ".join(result.stderr.replace("│", " ").split())  # the usage error's box, unwrapped
         assert result.exit_code == 2 and message in shown and "Traceback" not in result.output
         assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("method", stochact.methods())
+def test_every_option_of_the_run_config_is_a_dotted_name_in_train_help(method, monkeypatch, capsys):
+    import re
+
+    from stochact.config import DataConfig, parse_train_command
+    from stochact.model.config import PolicyConfig
+    from stochact.training.config import TrainingConfig
+
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit):
+        parse_train_command(["--policy.method", method, "--help"])
+    shown = set(re.findall(r"--[a-z_.]+", capsys.readouterr().out))
+    parts = {f"policy.{part}": config for part, config in PolicyConfig.parts(method).items()}
+    parts.update({"training": TrainingConfig, "data": DataConfig})
+    expected = {f"--{prefix}.{field.name}" for prefix, config in parts.items() for field in dataclasses.fields(config)}
+    assert expected <= shown, sorted(expected - shown)
