@@ -231,3 +231,15 @@ def test_every_option_of_the_run_config_is_a_dotted_name_in_train_help(method, m
     parts.update({"training": TrainingConfig, "data": DataConfig})
     expected = {f"--{prefix}.{field.name}" for prefix, config in parts.items() for field in dataclasses.fields(config)}
     assert expected <= shown, sorted(expected - shown)
+
+
+def test_train_and_eval_run_a_policy_that_reads_its_previous_actions(tmp_path, grid_run):
+    run = tmp_path / "run"
+    result = _run("train", grid_run / "grid.hdf5", "--policy.method", "independent", "--policy.encoder.previous_actions",
+                  2, "--training.steps", 5, "--out", run, "--no-progress")
+    assert result.exit_code == 0, result.output
+    assert json.loads((run / "run.json").read_text())["run"]["policy"]["encoder"]["previous_actions"] == 2
+    assert stochact.load_policy(run).config.encoder.previous_actions == 2
+    result = _run("eval", run, "--episodes", 2, "--num-envs", 1, "--no-progress", "--no-fidelity")
+    assert result.exit_code == 0, result.output
+    assert json.loads((run / "eval.json").read_text())["episodes"] == 2
