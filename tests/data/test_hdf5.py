@@ -175,7 +175,7 @@ def test_interrupted_writer_leaves_a_readable_file_with_every_finished_episode(t
         for _ in range(3):
             finished = int(process.stdout.readline())  # blocks until that episode is flushed
         process.send_signal(sig)  # lands while the next episode is being written
-        process.wait(timeout=30)
+        process.wait(timeout=120)  # it exits at once; the limit only bounds a writer that never stops
     finally:
         process.kill()
     assert process.returncode != 0

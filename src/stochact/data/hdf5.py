@@ -21,9 +21,13 @@ finished episode, and `data/` holds only demos (robomimic's tools list every key
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
+import signal
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Collection, Literal, Mapping, Sequence
@@ -189,6 +193,13 @@ class DemoWriter:
             final = self._stack_observations([final_observation])
             next_obs = {key: np.concatenate([values[1:], final[key]]) for key, values in obs.items()}
 
+        with _ctrl_c_after_the_write():
+            return self._write_episode(obs, next_obs, actions, rewards, steps, success, seed, mode)
+
+    def _write_episode(
+        self, obs: dict[str, np.ndarray], next_obs: dict[str, np.ndarray] | None, actions: np.ndarray,
+        rewards: np.ndarray, steps: int, success: bool, seed: int | None, mode: str | None,
+    ) -> str:
         if _PARTIAL_NAME in self._file:
             del self._file[_PARTIAL_NAME]
         group = self._file.create_group(_PARTIAL_NAME)
@@ -264,6 +275,25 @@ class DemoWriter:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
+
+
+@contextlib.contextmanager
+def _ctrl_c_after_the_write() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) that arrives while an episode is written, and raise it once the episode is in the
+    file. Python raises KeyboardInterrupt wherever the main thread happens to be, and inside h5py that can be a
+    weakref callback, where the exception is printed and dropped: the writer would carry on as if never
+    interrupted. Only where SIGINT has Python's default handler, and only in the main thread, where handlers live."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    received: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if received:
+        raise KeyboardInterrupt
 
 
 def _fixed_text(text: str) -> np.bytes_:
