@@ -296,9 +296,9 @@ def _previous_actions(policy: Policy, actions: torch.Tensor, episode_index: np.n
     (`EncoderConfig.previous_actions`); None for one that does not."""
     if not (count := policy.config.encoder.previous_actions):
         return None
-    if episode_index is None or len(episode_index) != len(actions):
-        found = "none" if episode_index is None else f"{len(episode_index)} rows"
-        raise ValueError(f"previous_actions {count} needs the episode of each of the {len(actions)} rows (episode_index); got {found}")
+    if len(episode_index) != len(actions):  # given at all: `check_windows` refused a run without it
+        raise ValueError(f"previous_actions {count} needs the episode of each of the {len(actions)} rows (episode_index); "
+                         f"got {len(episode_index)} rows")
     return demonstrated_previous_actions(actions, episode_index, count)
 
 
