@@ -236,13 +236,13 @@ def _train_run(command: Any) -> tuple[Any, list[dict[str, float]] | None, int]:
         raise ValueError("train needs an output folder: --out FOLDER")
     out, dataset = run.out, run.data.path.resolve()
     run = dataclasses.replace(run, data=dataclasses.replace(run.data, path=dataset))
-    if distributed.is_main():  # the others would find rank 0's first files there
+    if distributed.is_main():  # rank 0 alone writes; another rank's probe file would look like someone's data
         _check_run_folder(out, command.resume, command.overwrite)
-    _writable_dir(out)
-    if training.tensorboard is not None:
-        _writable_dir(training.tensorboard)
-        if importlib.util.find_spec("tensorboard") is None:
-            raise ModuleNotFoundError("tensorboard", name="tensorboard")
+        _writable_dir(out)
+        if training.tensorboard is not None:
+            _writable_dir(training.tensorboard)
+    if training.tensorboard is not None and importlib.util.find_spec("tensorboard") is None:
+        raise ModuleNotFoundError("tensorboard", name="tensorboard")
     _trust(list(run.data.trust_env_module))
     budget = parse_size(run.data.memory_budget) if run.data.memory_budget is not None else None
     demos, info = load_training_data(
