@@ -5,6 +5,7 @@ policy's previous action (`previous_actions=1`) and the variational head's per-e
     python benchmarks/bench_memory.py --part cue      # the delayed-cue task: every head with H = 1 and H = delay + 1
     python benchmarks/bench_memory.py --part drive    # DriveStraight's styles, 3 seeds x 50 episodes per variant
     python benchmarks/bench_memory.py --part tasks --variants previous1,history4   # every task: does an option cost success?
+    python benchmarks/bench_memory.py --part tasks --variants one-step,history4 --ema-decay 0.995   # both sides averaged
     python benchmarks/bench_memory.py --part cost     # batch-1 latency and training samples/s for H = 1, 2, 4
     python benchmarks/bench_memory.py --part state    # how a GRU's state is carried at rollout, on chained cues
 
@@ -153,32 +154,38 @@ def drive(methods: list[str], seeds: int, workers: int, variants: list[str]) -> 
     return records + summaries
 
 
-def every_task(methods: list[str], seeds: int, workers: int, variants: list[str]) -> list[dict]:
-    """Each memory variant on every task of the reproduction, beside the committed one-step cells: whether an option
-    costs a task's best head success (pooled over seeds, 95% Wilson intervals)."""
+def every_task(methods: list[str], seeds: int, workers: int, variants: list[str], ema_decay: float | None) -> list[dict]:
+    """Each memory variant on every task of the reproduction, beside the one-step cells: whether an option costs a
+    task's best head success (pooled over seeds, 95% Wilson intervals). The one-step cells are the committed ones,
+    unless `ema_decay` is given: then every variant, one-step included, hands back its weights' moving average and
+    the one-step cells are trained here too (`--variants one-step,...`)."""
     from stochact.evaluation.evaluate import wilson_interval
     from stochact.experiments.reproduce import TASKS, ReproduceConfig, plan
 
+    if ema_decay is not None and "one-step" not in variants:
+        raise ValueError("--ema-decay trains the one-step cells too: add one-step to --variants")
     config = ReproduceConfig(tasks=tuple(TASKS), methods=tuple(methods), seeds=seeds, fidelity=False)
-    jobs = [(variant, dataclasses.replace(cell, policy_kwargs={**cell.policy_kwargs, **DRIVE_VARIANTS[variant]}))
+    jobs = [(variant, dataclasses.replace(cell, policy_kwargs={**cell.policy_kwargs, **DRIVE_VARIANTS[variant]},
+                                          ema_decay=ema_decay))
             for variant in variants for cell in plan(config)]
-    records = run_variant_cells("tasks", jobs, workers)
-    committed = committed_one_step(methods, seeds, tuple(TASKS))
+    records = [{**r, "ema_decay": ema_decay} for r in run_variant_cells("tasks", jobs, workers)]
+    committed = [] if ema_decay is not None else committed_one_step(methods, seeds, tuple(TASKS))
     summaries = []
     for task in TASKS:
         for method in methods:
             intervals = {}
-            for variant in ("one-step", *variants):
-                source = committed if variant == "one-step" else records
+            for variant in dict.fromkeys(("one-step", *variants)):
+                source = committed if variant == "one-step" and committed else records
                 cells = [r for r in source if r["task"] == task and r["method"] == method and r["variant"] == variant]
                 if cells:
                     wins, total = sum(r["successes"] for r in cells), sum(r["episodes"] for r in cells)
                     intervals[variant] = (wins, total, *wilson_interval(wins, total))
             if "one-step" not in intervals:
                 continue
-            base_low, base_high = intervals["one-step"][2:]
+            base_low = intervals["one-step"][2]
             for variant, (wins, total, low, high) in intervals.items():
-                summaries.append({"part": "tasks", "task": task, "method": method, "variant": variant, "seeds": seeds,
+                summaries.append({"part": "tasks", "task": task, "method": method, "variant": variant,
+                                  "ema_decay": ema_decay, "seeds": seeds,
                                   "episodes": total, "success": round(wins / total, 3), "ci95": [round(low, 3), round(high, 3)],
                                   "below_one_step": high < base_low})
                 print(json.dumps(summaries[-1]), flush=True)
@@ -280,6 +287,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="cue, state: training steps.")
     parser.add_argument("--repeats", type=int, default=300, help="cost: timed actor steps per policy.")
     parser.add_argument("--variants", default=",".join(DRIVE_VARIANTS), help=f"drive: some of {', '.join(DRIVE_VARIANTS)}.")
+    parser.add_argument("--ema-decay", type=float, default=None,
+                        help="tasks: every variant, one-step included, hands back this moving average of its weights.")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", type=Path, default=None, help="Also write the JSON lines here.")
     args = parser.parse_args()
@@ -289,7 +298,8 @@ def main() -> None:
         records = drive((args.methods or "autoregressive,variational,joint").split(","), args.seeds, args.workers,
                         args.variants.split(","))
     elif args.part == "tasks":
-        records = every_task((args.methods or "autoregressive").split(","), args.seeds, args.workers, args.variants.split(","))
+        records = every_task((args.methods or "autoregressive").split(","), args.seeds, args.workers, args.variants.split(","),
+                             args.ema_decay)
     elif args.part == "state":
         records = state((args.methods or "joint,variational,autoregressive").split(","), args.delay, args.steps)
     else:

@@ -81,7 +81,9 @@ class EncoderConfig:
     n_obs_steps: int = 1
     """H: observations the encoder reads, the current one and the H - 1 before it (`stochact.model.history`), for a
     demonstrator that is not Markov in the observation. Each is encoded as one observation is (images through the
-    same CNN), and the trunk reads all H side by side. 1: the current observation only."""
+    same CNN), and the trunk reads all H side by side. 1: the current observation only. With a few demonstrations
+    the extra inputs make the last step's weights a less steady pick: hand back their average
+    (`TrainingConfig.ema_decay`)."""
     recurrent: Literal["gru"] | None = None
     """"gru": a GRU reads the last `seq_length` observations' inputs in order, and the trunk its last hidden state
     (`stochact.model.recurrent`, robomimic's BC-RNN); its state is carried across steps at rollout. None: no
