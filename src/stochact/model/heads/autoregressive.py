@@ -181,11 +181,17 @@ class AutoregressiveHead(Head):
         gradients anyway). Made once and reused while the parameters keep their storage: an optimiser step or
         `load_state_dict` writes in place, which the views see; `.to()`, a dtype change or loading with `assign=True`
         gives new storage, and the plan is made again."""
-        key = tuple(p.data_ptr() for p in (self.first_weight, self.first_bias, *self.weights, *self.biases))
+        key = self._storage_key()
         if self._plan is None or self._plan[0] != key:
             with torch.inference_mode(False), torch.no_grad():  # plain views, usable outside inference mode too
                 self._plan = key, self._make_plan()
         return self._plan[1]
+
+    def _storage_key(self) -> tuple[int, ...]:
+        """Where every parameter's data lives. Read from the modules' parameter dicts: iterating a ParameterList
+        looks each entry up by name, four times the cost at batch 1, where this runs on every call."""
+        modules = (self, self.weights, self.biases)
+        return tuple(p.data_ptr() for module in modules for p in module._parameters.values() if p is not None)
 
     def _make_plan(self) -> tuple[torch.Tensor, torch.Tensor, list[SamplingStep]]:
         first, padded, last = self.first_weight, self.weights[-1].shape[2], len(self.dims) - 1
