@@ -84,6 +84,7 @@ class LeRobotTimer:
             make_policy_config,
             make_pre_post_processors,
         )
+        from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
         from lerobot_rollout import LeRobotPolicy
 
         repo_id = f"local/{export_dir.name}"
@@ -96,13 +97,16 @@ class LeRobotTimer:
         self.loader = torch.utils.data.DataLoader(dataset, batch_size=BATCH_SIZE, shuffle=True, num_workers=0,
                                                   drop_last=True)
         self.batches = iter(())
-        self.optimizer = self.config.get_optimizer_preset().build(self.policy.get_optim_params())
+        optimizer = self.config.get_optimizer_preset()
+        self.optimizer, self.grad_clip_norm = optimizer.build(self.policy.get_optim_params()), optimizer.grad_clip_norm
         scheduler = self.config.get_scheduler_preset()
         self.scheduler = scheduler.build(self.optimizer, 100_000) if scheduler is not None else None
         self.accelerator = Accelerator(cpu=True)
+        self.tracker = MetricsTracker(BATCH_SIZE, 1, 1, {name: AverageMeter(name) for name in
+                                                         ("loss", "grad_norm", "lr", "update_s", "dataloading_s")})
         self.parameters = sum(p.numel() for p in self.policy.parameters())
 
-        saved = work / f"{policy_type}-{len(os.listdir(work))}"
+        saved = Path(tempfile.mkdtemp(prefix=f"{policy_type}-", dir=work))
         self.policy.save_pretrained(saved)
         self.preprocess.save_pretrained(saved)
         postprocess.save_pretrained(saved)
@@ -118,13 +122,9 @@ class LeRobotTimer:
 
     def train_step(self) -> None:
         from lerobot.scripts.lerobot_train import update_policy
-        from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
 
-        tracker = MetricsTracker(BATCH_SIZE, 1, 1, {name: AverageMeter(name) for name in
-                                                    ("loss", "grad_norm", "lr", "update_s", "dataloading_s")})
-        update_policy(tracker, self.policy, self.preprocess(self.batch()), self.optimizer,
-                      self.config.get_optimizer_preset().grad_clip_norm, accelerator=self.accelerator,
-                      lr_scheduler=self.scheduler)
+        update_policy(self.tracker, self.policy, self.preprocess(self.batch()), self.optimizer, self.grad_clip_norm,
+                      accelerator=self.accelerator, lr_scheduler=self.scheduler)
 
     def first_step(self) -> None:
         """A step that predicts a chunk: the queue emptied first."""
