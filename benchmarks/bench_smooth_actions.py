@@ -152,6 +152,54 @@ def quantisation(actions: np.ndarray, episode_index: np.ndarray, num_bins: int) 
             "quantisation_rms_over_step_change": np.round(rms(error) / np.maximum(rms(change), 1e-9), 4).tolist()}
 
 
+def doctor(observations: np.ndarray, actions: np.ndarray, episode_index: np.ndarray) -> dict:
+    """What `stochact analyze` says of the demonstrations: its answers and the head it recommends."""
+    from gymnasium import spaces
+
+    import stochact
+    from stochact.analysis.stochasticity import analyze
+
+    report = analyze(stochact.Demonstrations(observations, actions), episode_index=episode_index,
+                     action_space=spaces.Box(-1.0, 1.0, (actions.shape[1],), np.float32))
+    return {"doctor_stochastic": report.stochastic_answer, "doctor_independence": report.independence_answer,
+            "recommendation": report.recommendation, "copycat": report.copycat}
+
+
+def mode_fidelity(policy, suite: Suite, episodes: int, seed: int, draws: int = 16) -> dict:
+    """How closely the policy's draws follow the two-mode demonstrator along its own rollouts. At each state it
+    visits (held-out episodes), the demonstrator's two actions are known: the clean expert's action with every
+    moving dimension pushed by +TWO_MODE_PUSH or by -TWO_MODE_PUSH together, clipped. Each of `draws` samples is
+    scored by its RMS distance over the moving dimensions to the nearer of the two; a draw that mixes the signs
+    (the independent head's failure) is about TWO_MODE_PUSH from both. Regression is not scored: its mean is meant
+    to sit between the modes."""
+    from stochact.envs import make_env
+
+    env = make_env(suite.env_id, suite.eval_kwargs, max_episode_steps=suite.max_steps)
+    expert, moving = suite.expert(), list(suite.moving)
+    low, high = env.action_space.low[moving], env.action_space.high[moving]
+    errors = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=EVAL_SEED + 1000 * seed + episode)
+        for _ in range(suite.max_steps):
+            clean = np.asarray(expert(env, obs), dtype=np.float64)[moving]
+            modes = np.stack([np.clip(clean + TWO_MODE_PUSH, low, high), np.clip(clean - TWO_MODE_PUSH, low, high)])
+            samples = policy.sample(np.repeat(np.asarray(obs, np.float32)[None], draws, 0))
+            distance = np.sqrt(np.square(samples[:, None, moving] - modes[None]).mean(-1)).min(1)  # (draws,)
+            errors.append(distance)
+            obs, reward, terminated, truncated, info = env.step(samples[0])
+            hit = reward >= suite.success_threshold if suite.success_threshold is not None else info.get("success")
+            if hit or terminated or truncated:
+                break
+    env.close()
+    errors = np.concatenate(errors)
+    return {"mode_error_median": round(float(np.median(errors)), 4), "mode_error_mean": round(float(errors.mean()), 4),
+            "off_mode_share": round(float((errors > OFF_MODE).mean()), 4), "fidelity_draws": int(errors.size)}
+
+
+OFF_MODE = 0.1
+"""RMS distance from the nearer demonstrated mode beyond which a draw counts as off-mode (a third of the push)."""
+
+
 def run_cell(suite_name: str, variant: str, method: str, seed: int, data: tuple, args, overrides: dict) -> dict:
     """Train `method` on the demonstrations `data` (observations, actions, episode index) and roll it out."""
     import torch
@@ -171,17 +219,21 @@ def run_cell(suite_name: str, variant: str, method: str, seed: int, data: tuple,
     demos = stochact.Demonstrations(observations, actions)
     policy = stochact.make_policy(method, observation_space, action_space, seed=seed, demonstrations=demos, **kwargs)
     start = time.perf_counter()
-    stochact.train(policy, demos, steps=args.steps, seed=seed,
-                   progress=False, episode_index=episode_index)
+    train_kwargs = json.loads(args.train_kwargs)
+    stochact.train(policy, demos, steps=args.steps, seed=seed, progress=False, episode_index=episode_index,
+                   **train_kwargs)
     train_s = time.perf_counter() - start
     success = SuccessConfig(reward_threshold=suite.success_threshold)
     result = evaluate(policy, suite.env_id, suite.eval_kwargs, episodes=args.episodes, seed=EVAL_SEED + 1000 * seed,
                       num_envs=1, success=success, max_steps=suite.max_steps, fidelity=None, diagnostics=None)
+    fidelity = {}
+    if variant == "two-mode" and method != "deterministic" and args.fidelity_episodes:
+        fidelity = mode_fidelity(policy, suite, args.fidelity_episodes, seed)
     return {"suite": suite_name, "variant": variant, "method": method, "seed": seed, "label": args.label,
-            "policy_kwargs": kwargs, "steps": args.steps, "successes": result.successes, "episodes": args.episodes,
+            "policy_kwargs": kwargs, "train_kwargs": train_kwargs, "steps": args.steps, "successes": result.successes, "episodes": args.episodes,
             "success_rate": result.success_rate, "train_s": round(train_s, 1),
             "eval_s": round(time.perf_counter() - start - train_s, 1),
-            "representation": policy.action_bins.describe()}
+            "representation": policy.action_bins.describe(), **fidelity}
 
 
 def main() -> None:
@@ -195,10 +247,16 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=DEMOS)
     parser.add_argument("--steps", type=int, default=STEPS)
     parser.add_argument("--policy-kwargs", default="{}", help="JSON overrides for make_policy, where a method has them.")
+    parser.add_argument("--fidelity-episodes", type=int, default=5,
+                        help="Two-mode cells: held-out episodes along which the draws are scored against the two "
+                             "demonstrated modes (0: none).")
+    parser.add_argument("--train-kwargs", default="{}", help="JSON overrides for stochact.train, e.g. an ema_decay.")
     parser.add_argument("--label", default="defaults", help="Names the setting in every line (a lever's name).")
     parser.add_argument("--out", type=Path, default=OUT, help="Append the JSON lines here.")
     parser.add_argument("--quantisation-only", action="store_true",
                         help="Only collect and measure the bins' quantisation error; train nothing.")
+    parser.add_argument("--doctor", action="store_true",
+                        help="Also run the dataset doctor (stochact analyze) on each demonstration set.")
     parser.add_argument("--num-bins", type=int, default=32, help="Bins for the quantisation measurement.")
     parser.add_argument("--summarise", action="store_true",
                         help="Only print --out's cells pooled per (suite, variant, method, label), with Wilson intervals.")
@@ -224,7 +282,8 @@ def main() -> None:
                 observations, actions, episode_index, counts = collect(SUITES[suite_name], variant, args.demos, seed)
                 emit({"suite": suite_name, "variant": variant, "demo_seed": seed, "samples": len(actions), **counts,
                       "distinct_values": [len(np.unique(actions[:, i])) for i in range(actions.shape[1])],
-                      **quantisation(actions, episode_index, args.num_bins)})
+                      **quantisation(actions, episode_index, args.num_bins),
+                      **(doctor(observations, actions, episode_index) if args.doctor else {})})
                 if args.quantisation_only:
                     continue
                 for method in args.methods.split(","):

@@ -141,7 +141,27 @@ def test_the_recommendation_follows_the_answers():
     assert recommendation("no", "holds", True, False).startswith("method: deterministic")
     assert recommendation("yes", "violated", False, False).startswith("method: autoregressive (the dimensions depend")
     assert recommendation("yes", "cannot tell", False, False).startswith("method: autoregressive (dependence cannot")
-    assert "continuous='bins'" in recommendation("yes", "holds", True, True)
+    both = recommendation("yes", "holds", smooth=True, few_valued=True)
+    assert both.endswith("continuous='auto' (the default): a Gaussian mixture over the smooth dimensions' values, "
+                         "exact bins on the few-valued ones")
+    smooth = recommendation("yes", "violated", smooth=True, few_valued=False)
+    assert smooth.startswith("method: flow (smooth continuous") and smooth.endswith("smooth dimensions' values")
+    assert recommendation("yes", "violated", smooth=False, few_valued=True).startswith("method: autoregressive")
+    assert "continuous" not in recommendation("yes", "violated", smooth=False, few_valued=False)
+
+
+def test_the_doctor_tells_smooth_dimensions_from_few_valued_ones():
+    rng = np.random.default_rng(0)
+    obs = rng.choice([0.0, 1.0], size=(600, 1)).astype(np.float32)
+    sign = rng.choice([-1.0, 1.0], 600)
+    smooth = np.clip(0.5 * obs[:, 0] + 0.3 * sign + 0.01 * rng.normal(size=600), -1, 1)  # a proportional controller's
+    gripper = np.where(sign > 0, 1.0, -1.0)  # two values, tied to the smooth dimension's mode
+    report = analyze(Demonstrations(obs, np.stack([smooth, gripper], 1).astype(np.float32)),
+                     action_space=spaces.Box(-1, 1, (2,), np.float32))
+    assert report.stochastic_answer == "yes"
+    assert report.recommendation.startswith("method: flow")
+    assert report.recommendation.endswith("a Gaussian mixture over the smooth dimensions' values, exact bins on the "
+                                          "few-valued ones")
 
 
 def _bench():

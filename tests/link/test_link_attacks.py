@@ -250,7 +250,7 @@ def test_the_paired_driver_connects_and_keeps_control_through_a_replayed_hello_f
                 driver.connect(timeout=10)
                 session = car.link.car_nonce
                 copies = []
-                while len(copies) < 40 or (flood.sent < 3000 and len(copies) < 2000):
+                while len(copies) < 40 or (flood.sent < 3000 and len(copies) < 20_000):
                     copies.append(command_applied(driver, 0.2 + 0.01 * (len(copies) % 50)))
             flooded = flood.sent
         counters = dict(car.link.counters)

@@ -99,3 +99,65 @@ def test_the_head_layout_marks_which_categories_are_bins_of_continuous_values():
     ]
     assert head.from_continuous and not ActionSpec(spaces.MultiDiscrete([3, 2])).from_continuous
     assert [d.binned for d in head.repeated(2).dims] == [False, True, False, True, False] * 2
+
+
+def smooth_and_two_valued(n: int = 400, seed: int = 5) -> stochact.Demonstrations:
+    """A proportional controller's smooth dimension beside a two-valued gripper, as Meta-World's experts act."""
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1, 1, size=(n, 3)).astype(np.float32)
+    actions = np.stack([np.tanh(obs[:, 0] + 0.1 * rng.normal(size=n)), rng.choice([-1.0, 1.0], n)], 1)
+    return stochact.Demonstrations(obs, actions.astype(np.float32))
+
+
+@pytest.mark.parametrize("method", ["independent", "autoregressive"])
+def test_auto_keeps_few_valued_dimensions_exact_and_gives_smooth_ones_as_values(method, tmp_path):
+    data = smooth_and_two_valued()
+    obs_space, act_space = spaces.Box(-1, 1, (3,), np.float32), spaces.Box(-1, 1, (2,), np.float32)
+    policy = stochact.make_policy(method, obs_space, act_space, demonstrations=data, **SMALL)
+    assert (policy.config.action.continuous, policy.config.action.binned_dims) == ("bins", (1,))
+    assert [d.kind for d in policy.action_bins.head_spec.dims] == ["continuous", "categorical"]
+    stochact.train(policy, data, steps=20, batch_size=32, progress=False)
+    assert policy.action_bins.describe() == "0: values; 1: exact (2 values)"
+    policy.save(tmp_path / "p")
+    loaded = stochact.load_policy(tmp_path / "p")
+    assert loaded.config.action.binned_dims == (1,)
+    sampled = loaded.sample(data.observations[:200], generator=torch.Generator().manual_seed(0))
+    assert set(np.unique(sampled[:, 1])) <= {-1.0, 1.0}  # the gripper only ever takes a demonstrated value
+    assert len(np.unique(sampled[:, 0])) > 100  # the smooth dimension is not quantised
+
+
+@pytest.mark.parametrize("method", ["independent", "autoregressive", "variational", "joint"])
+def test_auto_on_few_valued_actions_is_todays_bins_to_the_bit(method):
+    rng = np.random.default_rng(6)
+    data = stochact.Demonstrations(rng.uniform(-1, 1, size=(300, 3)).astype(np.float32),
+                                   rng.choice(KEYS, size=(300, 2)).astype(np.float32))
+    obs_space, act_space = spaces.Box(-1, 1, (3,), np.float32), spaces.Box(-1, 1, (2,), np.float32)
+    auto = stochact.make_policy(method, obs_space, act_space, seed=1, demonstrations=data, **SMALL)
+    bins = stochact.make_policy(method, obs_space, act_space, seed=1, demonstrations=data, continuous="bins", **SMALL)
+    assert auto.action_bins.binned == bins.action_bins.binned == [0, 1]
+    for policy in (auto, bins):
+        stochact.train(policy, data, steps=10, batch_size=32, seed=2, progress=False)
+    for (name, a), b in zip(auto.state_dict().items(), bins.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+
+
+def test_auto_bins_every_dimension_for_the_variational_and_joint_heads_and_where_a_bin_option_is_set():
+    data = smooth_and_two_valued()
+    obs_space, act_space = spaces.Box(-1, 1, (3,), np.float32), spaces.Box(-1, 1, (2,), np.float32)
+    for method in ("variational", "joint"):
+        policy = stochact.make_policy(method, obs_space, act_space, demonstrations=data, num_bins=8, **SMALL)
+        assert policy.action_bins.binned == [0, 1] and policy.config.action.binned_dims is None, method
+    for option in ({"bin_edges": "uniform"}, {"bin_offsets": True}, {"within_bin": "learned"}):
+        policy = stochact.make_policy("autoregressive", obs_space, act_space, demonstrations=data, **option, **SMALL)
+        assert policy.action_bins.binned == [0, 1], option
+    smooth_only = stochact.Demonstrations(data.observations, data.actions[:, :1].copy())
+    one = stochact.make_policy("autoregressive", obs_space, spaces.Box(-1, 1, (1,), np.float32),
+                               demonstrations=smooth_only, **SMALL)
+    assert one.config.action.continuous == "values" and not one.action_bins.active
+
+
+@pytest.mark.parametrize("binned, message", [((1, 1), "distinct"), ((-1,), "distinct"), ((2,), "not continuous")])
+def test_binned_dimensions_must_name_continuous_dimensions_once(binned, message):
+    space = spaces.Tuple((spaces.Box(-1, 1, (2,), np.float32), spaces.Discrete(3)))
+    with pytest.raises(ValueError, match=message):
+        ActionBins(ActionSpec(space), ActionConfig(continuous="bins", binned_dims=binned), use_bins=True)

@@ -17,14 +17,19 @@ COPYCAT_CORRELATION = 0.95
 reported as revealing that action."""
 
 
-def recommendation(stochastic: str, independence: str, continuous: bool, few_valued: bool) -> str:
-    """The head and representation that fit the answers, with the reason, in one line."""
+def recommendation(stochastic: str, independence: str, smooth: bool, few_valued: bool) -> str:
+    """The head and representation that fit the answers, with the reason, in one line. `smooth`: some continuous
+    dimension takes more distinct values than a head has bins (a proportional controller's); `few_valued`: some
+    takes only a few (keyboards, buttons, a gripper)."""
     if stochastic == "no":
         return "method: deterministic (one action per state; a distribution over actions buys nothing)"
-    representation = ""
-    if continuous:
-        representation = ("; continuous='bins' (the likelihood heads' default), which keeps few-valued dimensions "
-                          "exact" if few_valued else "; continuous='auto' (bins over the smooth dimensions)")
+    parts = [part for part, present in (("a Gaussian mixture over the smooth dimensions' values", smooth),
+                                        ("exact bins on the few-valued ones", few_valued)) if present]
+    representation = f"; continuous='auto' (the default): {', '.join(parts)}" if parts else ""
+    if smooth and independence != "holds":
+        return ("method: flow (smooth continuous actions that may depend on each other: it models their joint "
+                "without bins or mixture components, level with the best head on every smooth benchmark); "
+                f"autoregressive is the likelihood alternative{representation}")
     if independence == "holds":
         return f"method: independent (stochastic, but the dimensions are independent given the observation){representation}"
     if independence == "not applicable":

@@ -306,7 +306,7 @@ def analyze(
         undecided=undecided,
         stochastic=stochastic == "yes",
         independence_violated={"violated": True, "holds": False}.get(independence),
-        recommendation=recommendation(stochastic, independence, bool((~categorical).any()), _few_valued(actions, categorical) != []),
+        recommendation=recommendation(stochastic, independence, _smooth(actions, categorical), _few_valued(actions, categorical) != []),
         copycat=copycat_entries(demos.observations, actions, episode_index),
         seconds=0.0,
         verdict="",
@@ -573,6 +573,11 @@ def _few_valued(actions: np.ndarray, categorical: np.ndarray) -> list[tuple[int,
     return [(d, n) for d, n in few if n <= FEW_VALUES]
 
 
+def _smooth(actions: np.ndarray, categorical: np.ndarray) -> bool:
+    """Whether some continuous dimension takes more than FEW_VALUES distinct values."""
+    return any(len(np.unique(actions[:, d])) > FEW_VALUES for d in np.flatnonzero(~categorical))
+
+
 def _few_valued_note(actions: np.ndarray, categorical: np.ndarray, names: list[str] | None) -> str:
     """A line on continuous dimensions that take only a few values: a per-dimension Gaussian mixture collapses on
     them, while the binned representation (the likelihood heads' default) models them exactly."""
@@ -580,8 +585,8 @@ def _few_valued_note(actions: np.ndarray, categorical: np.ndarray, names: list[s
     if not few:
         return ""
     listed = ", ".join(f"{names[d] if names else f'a{d}'} ({n})" for d, n in few)
-    return (f"\ncontinuous dimensions on few values: {listed}; binned heads (continuous='bins', the default for the "
-            "likelihood heads) represent them exactly, a Gaussian mixture per dimension tends to collapse on them")
+    return (f"\ncontinuous dimensions on few values: {listed}; the likelihood heads' default (continuous='auto') "
+            "bins them exactly, a Gaussian mixture per dimension tends to collapse on them")
 
 
 def _verdict(report: StochasticityReport, names: list[str] | None, config: AnalysisConfig) -> str:

@@ -35,11 +35,17 @@ class ActionConfig:
     """How the policy presents continuous action dimensions to its head."""
 
     continuous: Literal["auto", "bins", "values"] = "auto"
-    """"bins": a categorical over `num_bins` bins per continuous dimension; "values": the value itself, which the
-    likelihood heads model with a Gaussian mixture (the paper's GMM baseline); "auto": bins for the heads that model
-    a likelihood over categories (independent, autoregressive, variational, joint), values for the others
-    (deterministic regression, GANs, diffusion, flow). Measured on third-party data and random joints:
-    docs/results/README.md, "Continuous actions and bins"."""
+    """"bins": a categorical over `num_bins` bins per continuous dimension (those of `binned_dims`); "values": the
+    value itself, which the likelihood heads model with a Gaussian mixture (the paper's GMM baseline); "auto", for
+    the independent and autoregressive heads: exact bins for the dimensions the demonstrations put on at most
+    `num_bins` values (keyboards, buttons), values for the smooth ones (a proportional controller's), and bins
+    throughout when no demonstrations are given or an option shapes the smooth dimensions' bins (`bin_edges=
+    "uniform"`, `bin_offsets`, `within_bin="learned"`); bins for the variational and joint heads; values for the
+    others (deterministic regression, GANs, diffusion, flow). Measured on third-party smooth experts and random
+    joints: docs/results/smooth_actions.md and docs/results/README.md, "Continuous actions and bins"."""
+    binned_dims: tuple[int, ...] | None = None
+    """Under "bins", the continuous dimensions (action-space order) that are binned; the others reach the head as
+    values. None: every continuous dimension. Settled by "auto" from the demonstrations."""
     num_bins: int = 32
     """Bins per continuous dimension. A dimension with at most this many distinct values in the demonstrations gets
     one bin per value, and decodes to exactly those values."""
@@ -65,6 +71,10 @@ class ActionConfig:
             raise ValueError(f"num_bins must be in [2, 1024], got {self.num_bins}")
         if self.within_bin not in ("median", "learned"):
             raise ValueError(f"within_bin must be 'median' or 'learned', got {self.within_bin!r}")
+        if self.binned_dims is not None:
+            self.binned_dims = tuple(int(i) for i in self.binned_dims)
+            if len(set(self.binned_dims)) != len(self.binned_dims) or any(i < 0 for i in self.binned_dims):
+                raise ValueError(f"binned_dims must be distinct action dimensions >= 0, got {list(self.binned_dims)}")
         if self.within_bin == "learned" and self.bin_offsets:
             raise ValueError("within_bin='learned' and bin_offsets=True both model the value inside a bin: choose one")
 
@@ -82,7 +92,12 @@ class ActionBins(nn.Module):
         super().__init__()
         self.spec = spec
         self.config = config
-        self.binned = [i for i, d in enumerate(spec.dims) if d.kind == "continuous"] if use_bins else []
+        continuous = [i for i, d in enumerate(spec.dims) if d.kind == "continuous"]
+        chosen = continuous if config.binned_dims is None else list(config.binned_dims)
+        if not set(chosen) <= set(continuous):
+            raise ValueError(f"binned_dims {list(config.binned_dims)} name dimensions that are not continuous; "
+                             f"the continuous ones are {continuous}")
+        self.binned = sorted(chosen) if use_bins else []
         self.num_bins = config.num_bins
         parts: list[spaces.Space] = []
         self.head_index: list[int] = []  # the head-layout column of each model-layout dimension
@@ -178,10 +193,11 @@ class ActionBins(nn.Module):
 
     def describe(self) -> str:
         """How each continuous dimension reaches the head, for run logs, e.g. "0: 32 quantile bins + position inside;
-        3: exact (2 values)"; "values" when nothing is binned."""
+        3: exact (2 values)" or "0-2: values; 3: exact (2 values)"; "values" when nothing is binned."""
         if not self.binned:
             return "values"
-        parts = []
+        values = [i for i, d in enumerate(self.spec.dims) if d.kind == "continuous" and i not in self.binned]
+        parts = [f"{', '.join(map(str, values))}: values"] if values else []
         for row, i in enumerate(self.binned):
             if i in self.exact_dims:
                 parts.append(f"{i}: exact ({int(torch.unique(self.values[row]).numel())} values)")

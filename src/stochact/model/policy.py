@@ -20,12 +20,12 @@ from gymnasium import spaces
 from torch import nn
 
 from stochact.data.checks import load_json
-from stochact.model.action_bins import ActionBins
+from stochact.model.action_bins import ActionBins, ActionConfig
 from stochact.model.chunking import ChunkActor
 from stochact.model.config import PolicyConfig, from_json, policy_config, to_json
 from stochact.model.encoders import PREVIOUS_ACTIONS, ObservationEncoder, check_statistics
 from stochact.model.heads import head_class
-from stochact.model.heads.base import BinsShown
+from stochact.model.heads.base import BinsShown, Head
 from stochact.model.spaces import ActionSpec, Observation, ObservationSpec, preview, space_from_json, space_to_json
 from stochact.outputs import atomic_path, write_text
 from stochact.version import __version__
@@ -345,9 +345,9 @@ def settle_config(config: PolicyConfig, action_space: spaces.Space, actions: Any
     config comes back unchanged."""
     head_type = head_class(config.method)
     action = config.action
-    if action.continuous == "auto":
-        action = dataclasses.replace(action, continuous="bins" if head_type.takes_bins else "values")
     spec = ActionSpec(action_space)
+    if action.continuous == "auto":
+        action = _settle_continuous(action, head_type, spec, actions)
     bins = ActionBins(spec, action, action.continuous == "bins")  # buffers only: building it draws no weights
     shown = BinsShown(exact=None, smooth_dims=() if action.within_bin == "median" or not bins.active else None)
     if bins.active and actions is not None:
@@ -357,6 +357,24 @@ def settle_config(config: PolicyConfig, action_space: spaces.Space, actions: Any
         shown = BinsShown(exact=bool(bins.exact), smooth_dims=smooth)
     head = head_type.settle(config.head, bins.head_spec.repeated(config.chunking.chunk_size), shown)
     return dataclasses.replace(config, action=action, head=head)
+
+
+def _settle_continuous(action: ActionConfig, head_type: type[Head], spec: ActionSpec, actions: Any) -> ActionConfig:
+    """`continuous="auto"` made: values for heads that do not take bins; for those that take bins and model smooth
+    dimensions as values (`Head.smooth_as_values`), exact bins on the continuous dimensions the demonstrated
+    `actions` put on at most `num_bins` values and values on the smooth ones; bins everywhere for the other heads,
+    when an option shapes the smooth dimensions' bins, or when no demonstrations are given."""
+    if not head_type.takes_bins:
+        return dataclasses.replace(action, continuous="values")
+    continuous = [i for i, d in enumerate(spec.dims) if d.kind == "continuous"]
+    smooth_bins_asked = action.within_bin == "learned" or action.bin_offsets or action.bin_edges == "uniform"
+    if actions is None or not head_type.smooth_as_values or smooth_bins_asked or not continuous:
+        return dataclasses.replace(action, continuous="bins")
+    model_actions = np.asarray(spec.to_model(actions))
+    few_valued = tuple(i for i in continuous if len(np.unique(model_actions[:, i])) <= action.num_bins)
+    if not few_valued:
+        return dataclasses.replace(action, continuous="values")
+    return dataclasses.replace(action, continuous="bins", binned_dims=few_valued)
 
 
 def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:

@@ -73,6 +73,7 @@ class AutoregressiveConfig(IndependentConfig):
 class AutoregressiveHead(Head):
     config_class = AutoregressiveConfig
     takes_bins = True
+    smooth_as_values = True
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: AutoregressiveConfig):
         super().__init__(feature_dim, spec, config)

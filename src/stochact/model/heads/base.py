@@ -52,6 +52,9 @@ class Head(nn.Module, abc.ABC):
     takes_bins: ClassVar[bool] = False
     """Whether the head models categorical dimensions by likelihood, so that continuous dimensions are better given
     to it binned (`stochact.model.action_bins`, with `continuous="auto"`)."""
+    smooth_as_values: ClassVar[bool] = False
+    """For a head that takes bins: whether `continuous="auto"` gives it smooth dimensions (more distinct values than
+    bins) as values, for its own Gaussian mixture, rather than binned."""
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: HeadConfig):
         super().__init__()

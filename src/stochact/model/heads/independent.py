@@ -17,6 +17,7 @@ IndependentConfig = MixtureConfig
 class IndependentHead(Head):
     config_class = IndependentConfig
     takes_bins = True
+    smooth_as_values = True
 
     def __init__(self, feature_dim: int, spec: ActionSpec, config: IndependentConfig):
         super().__init__(feature_dim, spec, config)
