@@ -1,16 +1,18 @@
 """How continuous action dimensions reach a head: as values, or as bins (the tokenisation of RT-1, RT-2, OpenVLA).
 
 Demonstrations from keyboards, buttons and scripted controllers put a continuous dimension on a few values (0,
-+-0.3, +-1); smooth teleoperation spreads it out. A Gaussian mixture per dimension handles neither well: its
-components collapse onto the atoms or smear one broad component over the range. Binning turns each continuous
-dimension into a categorical one, so every likelihood head models it with the machinery it already has for
-categorical dimensions, and a dimension that takes at most `num_bins` distinct values is represented exactly (one bin
-per value). A smooth dimension (more distinct values than bins) loses its value inside the bin to the bin's median,
-which a proportional controller's small corrections can be smaller than; with `within_bin="learned"` its head-layout
-coordinate is the bin index plus the value's position inside the bin, k + u with u in [0, 1), and the likelihood
-heads model u with a Gaussian per bin trained jointly with the bin's logit (Behavior Transformers' residuals).
-Heads read the bin as the coordinate's integer part, so a head that ignores u sees plain bins. An optional offset
-dimension (`bin_offsets`) keeps the residual as a continuous dimension generated right after its bin instead.
++-0.3, +-1). A Gaussian mixture per dimension handles those badly: its components collapse onto the atoms. Binning
+turns such a dimension into a categorical one with one bin per value, so every likelihood head models it exactly
+with the machinery it already has for categorical dimensions. A smooth dimension (more distinct values than bins,
+a proportional controller's) is the other way round: each bin is a class of its own, the cross-entropy gives no
+credit for a neighbouring bin, and the categorical's draws blur around the mode, while a mixture over the value is
+pulled towards the value itself. So by default (`continuous="auto"`) only the few-valued dimensions are binned for
+the independent and autoregressive heads (docs/results/smooth_actions.md). Binned anyway, a smooth dimension loses
+its value inside the bin to the bin's median; with `within_bin="learned"` its head-layout coordinate is the bin
+index plus the value's position inside the bin, k + u with u in [0, 1), and the likelihood heads model u with a
+Gaussian per bin trained jointly with the bin's logit (Behavior Transformers' residuals). Heads read the bin as the
+coordinate's integer part, so a head that ignores u sees plain bins. An optional offset dimension (`bin_offsets`)
+keeps the residual as a continuous dimension generated right after its bin instead.
 
 `ActionBins` sits between the action space's model layout (`stochact.model.spaces.ActionSpec`) and the head: it owns the
 bin edges (fitted to the demonstrations, stored as buffers, so checkpoints carry them) and gives the head its own
@@ -59,8 +61,8 @@ class ActionConfig:
     """Where inside its bin a smooth dimension's value lies (a dimension with more distinct values than `num_bins`;
     exact dimensions are unaffected): "median": the bin's median, plain tokenisation; "learned": the position inside
     the bin reaches the head, and heads that model it (autoregressive, independent) learn a Gaussian per bin for it.
-    "learned" is not the default: on Meta-World's smooth experts it did not beat the medians
-    (docs/results/smooth_actions.md)."""
+    Setting it bins the smooth dimensions under continuous="auto" too. On Meta-World's smooth experts it did not
+    beat the medians, and values beat both (docs/results/smooth_actions.md)."""
 
     def __post_init__(self) -> None:
         if self.continuous not in ("auto", "bins", "values"):
