@@ -76,6 +76,7 @@ from stochact.analysis.likelihood_gap import LikelihoodGap, LikelihoodGapConfig,
 from stochact.data.demonstrations import Demonstrations
 from stochact.data.hdf5 import infer_action_space
 from stochact.outputs import save_figure, write_text
+from stochact.model.action_bins import ActionConfig
 from stochact.model.spaces import ActionSpec
 
 
@@ -281,6 +282,8 @@ def analyze(
         gap = likelihood_gap(space.features, actions, space_for_heads, np.asarray(episode_index), config.likelihood)
     dependent = dims > 1 and bool(total_corr.dependent or any(p.mi.dependent for p in pairs))
     episodes = len(np.unique(episode_index)) if episode_index is not None else None
+    distinct = _distinct_values(actions, categorical)
+    few_valued, smooth = [(d, n) for d, n in distinct if n <= FEW_VALUES], any(n > FEW_VALUES for _, n in distinct)
     stochastic, independence, undecided = _answers(
         disagreement, interval, dependent, gap, dims, episodes, config, space.agreement
     )
@@ -306,12 +309,12 @@ def analyze(
         undecided=undecided,
         stochastic=stochastic == "yes",
         independence_violated={"violated": True, "holds": False}.get(independence),
-        recommendation=recommendation(stochastic, independence, _smooth(actions, categorical), _few_valued(actions, categorical) != []),
+        recommendation=recommendation(stochastic, independence, smooth, few_valued != []),
         copycat=copycat_entries(demos.observations, actions, episode_index),
         seconds=0.0,
         verdict="",
     )
-    report.verdict = _verdict(report, action_names, config) + _few_valued_note(actions, categorical, action_names)
+    report.verdict = _verdict(report, action_names, config) + _few_valued_note(few_valued, action_names)
     report.seconds = time.perf_counter() - start
     if out_dir is not None:
         out_dir = Path(out_dir)
@@ -563,28 +566,23 @@ def _test(observed: float, null: np.ndarray, config: AnalysisConfig) -> Dependen
 
 
 # ------------------------------------------------------------------------------------------ report
-FEW_VALUES = 32
-"""A continuous dimension with at most this many distinct values is keyboard- or button-like (ActionConfig.num_bins)."""
+FEW_VALUES = ActionConfig.num_bins
+"""A continuous dimension with at most this many distinct values is keyboard- or button-like: the likelihood heads'
+default bins represent it exactly."""
 
 
-def _few_valued(actions: np.ndarray, categorical: np.ndarray) -> list[tuple[int, int]]:
-    """(dimension, distinct values) of the continuous dimensions on at most FEW_VALUES values."""
-    few = [(d, len(np.unique(actions[:, d]))) for d in np.flatnonzero(~categorical)]
-    return [(d, n) for d, n in few if n <= FEW_VALUES]
+def _distinct_values(actions: np.ndarray, categorical: np.ndarray) -> list[tuple[int, int]]:
+    """(dimension, distinct values) of each continuous dimension."""
+    return [(d, len(np.unique(actions[:, d]))) for d in np.flatnonzero(~categorical)]
 
 
-def _smooth(actions: np.ndarray, categorical: np.ndarray) -> bool:
-    """Whether some continuous dimension takes more than FEW_VALUES distinct values."""
-    return any(len(np.unique(actions[:, d])) > FEW_VALUES for d in np.flatnonzero(~categorical))
-
-
-def _few_valued_note(actions: np.ndarray, categorical: np.ndarray, names: list[str] | None) -> str:
-    """A line on continuous dimensions that take only a few values: a per-dimension Gaussian mixture collapses on
-    them, while the binned representation (the likelihood heads' default) models them exactly."""
-    few = _few_valued(actions, categorical)
-    if not few:
+def _few_valued_note(few_valued: list[tuple[int, int]], names: list[str] | None) -> str:
+    """A line on the continuous dimensions (dimension, distinct values) that take only a few values: a per-dimension
+    Gaussian mixture collapses on them, while the binned representation (the likelihood heads' default) models them
+    exactly."""
+    if not few_valued:
         return ""
-    listed = ", ".join(f"{names[d] if names else f'a{d}'} ({n})" for d, n in few)
+    listed = ", ".join(f"{names[d] if names else f'a{d}'} ({n})" for d, n in few_valued)
     return (f"\ncontinuous dimensions on few values: {listed}; the likelihood heads' default (continuous='auto') "
             "bins them exactly, a Gaussian mixture per dimension tends to collapse on them")
 

@@ -94,11 +94,11 @@ class ActionBins(nn.Module):
         super().__init__()
         self.spec = spec
         self.config = config
-        continuous = [i for i, d in enumerate(spec.dims) if d.kind == "continuous"]
-        chosen = continuous if config.binned_dims is None else list(config.binned_dims)
-        if not set(chosen) <= set(continuous):
+        self.continuous_dims = [i for i, d in enumerate(spec.dims) if d.kind == "continuous"]
+        chosen = self.continuous_dims if config.binned_dims is None else list(config.binned_dims)
+        if not set(chosen) <= set(self.continuous_dims):
             raise ValueError(f"binned_dims {list(config.binned_dims)} name dimensions that are not continuous; "
-                             f"the continuous ones are {continuous}")
+                             f"the continuous ones are {self.continuous_dims}")
         self.binned = sorted(chosen) if use_bins else []
         self.num_bins = config.num_bins
         parts: list[spaces.Space] = []
@@ -195,10 +195,10 @@ class ActionBins(nn.Module):
 
     def describe(self) -> str:
         """How each continuous dimension reaches the head, for run logs, e.g. "0: 32 quantile bins + position inside;
-        3: exact (2 values)" or "0-2: values; 3: exact (2 values)"; "values" when nothing is binned."""
+        3: exact (2 values)" or "0, 1, 2: values; 3: exact (2 values)"; "values" when nothing is binned."""
         if not self.binned:
             return "values"
-        values = [i for i, d in enumerate(self.spec.dims) if d.kind == "continuous" and i not in self.binned]
+        values = [i for i in self.continuous_dims if i not in self.binned]
         parts = [f"{', '.join(map(str, values))}: values"] if values else []
         for row, i in enumerate(self.binned):
             if i in self.exact_dims:

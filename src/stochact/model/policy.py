@@ -346,12 +346,13 @@ def settle_config(config: PolicyConfig, action_space: spaces.Space, actions: Any
     head_type = head_class(config.method)
     action = config.action
     spec = ActionSpec(action_space)
+    model_actions = None if actions is None else torch.as_tensor(spec.to_model(actions))
     if action.continuous == "auto":
-        action = _settle_continuous(action, head_type, spec, actions)
+        action = _settle_continuous(action, head_type, spec, model_actions)
     bins = ActionBins(spec, action, action.continuous == "bins")  # buffers only: building it draws no weights
     shown = BinsShown(exact=None, smooth_dims=() if action.within_bin == "median" or not bins.active else None)
-    if bins.active and actions is not None:
-        bins.fit(torch.as_tensor(spec.to_model(actions)))
+    if bins.active and model_actions is not None:
+        bins.fit(model_actions)
         width, chunk = len(bins.head_spec), config.chunking.chunk_size
         smooth = tuple(step * width + bins.head_index[i] for step in range(chunk) for i in bins.smooth)
         shown = BinsShown(exact=bool(bins.exact), smooth_dims=smooth)
@@ -359,22 +360,27 @@ def settle_config(config: PolicyConfig, action_space: spaces.Space, actions: Any
     return dataclasses.replace(config, action=action, head=head)
 
 
-def _settle_continuous(action: ActionConfig, head_type: type[Head], spec: ActionSpec, actions: Any) -> ActionConfig:
+def _settle_continuous(
+    action: ActionConfig, head_type: type[Head], spec: ActionSpec, model_actions: torch.Tensor | None
+) -> ActionConfig:
     """`continuous="auto"` made: values for heads that do not take bins; for those that take bins and model smooth
-    dimensions as values (`Head.smooth_as_values`), exact bins on the continuous dimensions the demonstrated
-    `actions` put on at most `num_bins` values and values on the smooth ones; bins everywhere for the other heads,
-    when an option shapes the smooth dimensions' bins, or when no demonstrations are given."""
+    dimensions as values (`Head.smooth_as_values`), exact bins on the continuous dimensions that binning the
+    demonstrated `model_actions` represents exactly (at most `num_bins` values) and values on the smooth ones; bins
+    everywhere for the other heads, when an option shapes the smooth dimensions' bins, or when no demonstrations
+    are given."""
     if not head_type.takes_bins:
         return dataclasses.replace(action, continuous="values")
-    continuous = [i for i, d in enumerate(spec.dims) if d.kind == "continuous"]
+    binned = dataclasses.replace(action, continuous="bins")
     smooth_bins_asked = action.within_bin == "learned" or action.bin_offsets or action.bin_edges == "uniform"
-    if actions is None or not head_type.smooth_as_values or smooth_bins_asked or not continuous:
-        return dataclasses.replace(action, continuous="bins")
-    model_actions = np.asarray(spec.to_model(actions))
-    few_valued = tuple(i for i in continuous if len(np.unique(model_actions[:, i])) <= action.num_bins)
-    if not few_valued:
+    if model_actions is None or not head_type.smooth_as_values or smooth_bins_asked:
+        return binned
+    every = ActionBins(spec, binned, use_bins=True)
+    if not every.active:
+        return binned
+    every.fit(model_actions)
+    if not every.exact_dims:
         return dataclasses.replace(action, continuous="values")
-    return dataclasses.replace(action, continuous="bins", binned_dims=few_valued)
+    return dataclasses.replace(binned, binned_dims=tuple(every.exact_dims))
 
 
 def load_policy(directory: str | os.PathLike, device: str | torch.device | None = None) -> Policy:
