@@ -117,18 +117,16 @@ class UnitActions:
         return {**item, "actions": (2 * item["actions"] / (self.nvec - 1) - 1).astype(np.float32)}
 
 
-def train_robomimic(variant: str, dataset: Path, obs_keys: list[str], action_space, steps: int, seed: int, out: Path):
-    """Train as robomimic's scripts/train.py does (seeding, data, epochs, LR schedule); returns its RolloutPolicy."""
-    import torch
-    from gymnasium import spaces
-    from torch.utils.data import DataLoader
-
+def build_robomimic(config, action_space):
+    """Seeding, model and data loader as robomimic's scripts/train.py sets them up; returns (model, loader, shape_meta)."""
     import robomimic.utils.file_utils as FileUtils
     import robomimic.utils.obs_utils as ObsUtils
     import robomimic.utils.train_utils as TrainUtils
-    from robomimic.algo import RolloutPolicy, algo_factory
+    import torch
+    from gymnasium import spaces
+    from robomimic.algo import algo_factory
+    from torch.utils.data import DataLoader
 
-    config = robomimic_config(variant, dataset, obs_keys, steps, seed, out)
     np.random.seed(config.train.seed)
     torch.manual_seed(config.train.seed)
     ObsUtils.initialize_obs_utils_with_config(config)
@@ -141,6 +139,16 @@ def train_robomimic(variant: str, dataset: Path, obs_keys: list[str], action_spa
     if isinstance(action_space, spaces.MultiDiscrete):
         trainset = UnitActions(trainset, action_space.nvec.astype(np.float32))
     loader = DataLoader(trainset, batch_size=config.train.batch_size, shuffle=True, num_workers=0, drop_last=True)
+    return model, loader, shape_meta
+
+
+def train_robomimic(variant: str, dataset: Path, obs_keys: list[str], action_space, steps: int, seed: int, out: Path):
+    """Train as robomimic's scripts/train.py does (seeding, data, epochs, LR schedule); returns its RolloutPolicy."""
+    import robomimic.utils.train_utils as TrainUtils
+    from robomimic.algo import RolloutPolicy
+
+    config = robomimic_config(variant, dataset, obs_keys, steps, seed, out)
+    model, loader, _ = build_robomimic(config, action_space)
     for epoch in range(1, config.train.num_epochs + 1):
         TrainUtils.run_epoch(model=model, data_loader=loader, epoch=epoch, num_steps=config.experiment.epoch_every_n_steps)
         model.on_epoch_end(epoch)
@@ -268,6 +276,7 @@ def our_cells(tasks: list[str], variants: list[str], seeds: int, episodes: int, 
 def fetch_cells(variants: list[str], seeds: int, episodes: int, out: Path) -> list[tuple[PeerCell, Path]]:
     """Cells on the Fetch tasks, with bench_external.py's demonstrations, budget and evaluation seeds."""
     import bench_external
+
     from stochact.data.collect import collect
 
     jobs = []
@@ -374,6 +383,7 @@ def write_table(log: Path, path: Path) -> None:
     """docs/results/peers.md's table: our heads (results.json, fetch_external_velocities.jsonl) beside the robomimic cells in
     `log`; the Fetch datasets are read from `log`'s folder (OUT/data/), where `--tasks fetch` collected them."""
     import bench_external
+
     from stochact.experiments.reproduce import TASKS
 
     results = json.loads(OUR_RESULTS.read_text())

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from stochact.cli import app
 from stochact.data.collect import collect
+from stochact.data.formats import load_dataset
 from stochact.data.hdf5 import load_demonstrations
 from stochact.data.lerobot import export_lerobot
 from stochact.data.video import decode_mp4
@@ -53,6 +54,22 @@ def test_export_then_analyze_train_and_eval_from_the_lerobot_folder(tmp_path):
     assert result.exit_code == 0, result.output
     frames, times = decode_mp4(tmp_path / "roll.mp4")
     assert len(frames) >= 4 and np.all(np.diff(times) > 0)  # two rollouts of at least one step each
+
+
+def test_export_chooses_which_keys_lerobot_sees_as_robot_and_environment_state(tmp_path):
+    collect(GRID, 2, out=tmp_path / "grid.hdf5", expert_fn=make_grid_expert, progress=False)
+    both = ("--environment-keys", "observation", "--state-keys", "observation")
+    assert _run("export", tmp_path / "grid.hdf5", "--fps", 4, "--out", tmp_path / "both", *both).exit_code == 0
+    info = json.loads((tmp_path / "both/meta/info.json").read_text())
+    assert info["stochact"]["state_layout"] == {"observation.state": [["observation", 2]],
+                                                "observation.environment_state": [["observation", 2]]}
+    demos, _ = load_demonstrations(tmp_path / "grid.hdf5")
+    back, _ = load_dataset(tmp_path / "both")
+    np.testing.assert_array_equal(back.observations, demos.observations)
+
+    result = _run("export", tmp_path / "grid.hdf5", "--fps", 4, "--out", tmp_path / "bad", "--state-keys", "wheels")
+    assert result.exit_code == 1 and len(result.stderr.splitlines()) == 1
+    assert "robot state keys ['wheels'] are not vector observations" in result.stderr and not (tmp_path / "bad").exists()
 
 
 def test_a_dataset_without_env_trains_and_eval_asks_for_env(tmp_path):

@@ -28,6 +28,13 @@ against seconds, pooled over seeds, the Wilson interval as a band) goes to `--pl
         --methods autoregressive,independent --lerobot-policies act,diffusion,vqbet \\
         --cap-seconds 600 --points 4 --seeds 1 --episodes 50 --threads 1
     python benchmarks/peers/learning_curves.py --plot-only        # re-plot from docs/results/peers_curves.jsonl
+    python benchmarks/peers/learning_curves.py --table --task stochact/Reach-v0 --results FILE   # its markdown table
+    python benchmarks/peers/learning_curves.py --summary docs/results/peers_curves_*.jsonl       # ours vs the best peer
+
+`--first-seed` adds training seeds to a results file. robomimic's side (`robomimic_curves.py`) writes the same
+records, so the plot, `--table` and `--summary` take all three sides. The car's only observation is its sensors;
+LeRobot's ACT needs them as robot and environment state both: `--environment-keys observation --state-keys
+observation` (passed on to `stochact export`).
 
 VQ-BeT takes exactly one camera image (LeRobot 0.4.4 refuses anything else), so on a state-only task it is
 reported as skipped; run it with an `--env-kwargs` that gives the task a camera.
@@ -59,6 +66,7 @@ PROBE_STEPS = 12
 LEROBOT_STEP_MARGIN = 0.85
 """Fraction of the probe's step estimate that the real run is given, so that its last checkpoint lands inside
 the cap despite a noisy, shared machine."""
+SIDE_MARKERS = {"stochact": "o", "lerobot": "s", "robomimic": "^"}
 KILL_GRACE_S = 15
 """Seconds between SIGTERM and SIGKILL of the LeRobot process group at the cap."""
 
@@ -110,11 +118,12 @@ def append_records(path: Path, records: list[dict[str, Any]]) -> None:
 
 
 def ensure_dataset(work: Path, task: str, env_kwargs: dict[str, Any], demos: int, seed: int) -> Path:
-    """This seed's demonstrations (episode seeds from 1000 x (seed + 1)), collected unless already on disk."""
+    """This task's and seed's demonstrations (episode seeds from 1000 x (seed + 1)), collected unless already on
+    disk (a file whose key differs, e.g. other env kwargs, is collected again)."""
     from stochact.data.collect import collect
     from stochact.outputs import write_text
 
-    path = work / "data" / f"seed{seed}.hdf5"
+    path = work / "data" / f"{task.split('/')[-1]}-seed{seed}.hdf5"
     key = {"task": task, "env_kwargs": env_kwargs, "demos": demos, "seed": 1000 * (seed + 1)}
     key_path = path.with_suffix(".json")
     if path.is_file() and key_path.is_file() and json.loads(key_path.read_text()) == key:
@@ -225,15 +234,16 @@ def lerobot_env(threads: int) -> dict[str, str]:
             "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONPATH": str(ROOT / "src")}
 
 
-def export(dataset: Path, task_text: str) -> Path:
-    """Our LeRobot export of `dataset`, written by `stochact export` (once per dataset)."""
+def export(dataset: Path, task_text: str, key_options: list[str]) -> Path:
+    """Our LeRobot export of `dataset`, written by `stochact export` (once per dataset and key split)."""
     out = dataset.with_name(dataset.stem + "-lerobot")
     stamp = out / ".source"
-    if not (stamp.is_file() and stamp.read_text() == str(dataset.stat().st_mtime)):
+    source = " ".join([str(dataset.stat().st_mtime), *key_options])
+    if not (stamp.is_file() and stamp.read_text() == source):
         shutil.rmtree(out, ignore_errors=True)
         subprocess.run([sys.executable, "-m", "stochact", "export", str(dataset), "--format", "lerobot", "--out",
-                        str(out), "--task", task_text], check=True, stdout=subprocess.DEVNULL)
-        stamp.write_text(str(dataset.stat().st_mtime))
+                        str(out), "--task", task_text, *key_options], check=True, stdout=subprocess.DEVNULL)
+        stamp.write_text(source)
     return out
 
 
@@ -327,12 +337,15 @@ def rollout(export_dir: Path, folders: list[Path], episodes: int, eval_seed: int
 
 
 def run_lerobot(policy: str, dataset: Path, work: Path, seed: int, args: argparse.Namespace) -> list[dict[str, Any]]:
-    export_dir = export(dataset, args.task_text)
+    key_options = [option for flag, keys in (("--environment-keys", args.environment_keys), ("--state-keys", args.state_keys))
+                   if keys is not None for option in (flag, keys)]
+    export_dir = export(dataset, args.task_text, key_options)
     info = json.loads((export_dir / "meta" / "info.json").read_text())
     cameras = [name for name, feature in info["features"].items() if feature["dtype"] in ("video", "image")]
     base = {"bench": "peers_curves", "side": "lerobot", "method": policy, "seed": seed, "task": args.task,
             "env_kwargs": args.env_kwargs, "demos": info["total_episodes"], "cap_s": args.cap_seconds,
-            "eval_seed": 100_000 + 1000 * seed, "threads": args.threads}
+            "eval_seed": 100_000 + 1000 * seed, "threads": args.threads,
+            "state_layout": info["stochact"]["state_layout"]}
     if policy in NEEDS_ONE_CAMERA and len(cameras) != 1:
         skipped = {**base, "skipped": f"LeRobot's {policy} needs exactly one camera; this export has {len(cameras)} "
                                       "(give the task a camera with --env-kwargs)"}
@@ -383,9 +396,46 @@ def rollout_main(args: argparse.Namespace) -> None:
         print(json.dumps({"checkpoint": folder, "successes": result.successes, "episodes": args.episodes}), flush=True)
 
 
-# ----------------------------------------------------------------------------------------------- the plot
+# ----------------------------------------------------------------------------------------------- plot and table
+def curve_records(results: Path, task: str) -> list[dict[str, Any]]:
+    if not results.is_file():
+        raise SystemExit(f"error: no results file {results}; run without --plot-only first, or pass --results")
+    records = [r for r in map(json.loads, results.read_text().splitlines()) if r.get("task") == task and "point" in r]
+    if not records:
+        raise SystemExit(f"error: {results} holds no learning-curve points for task {task!r}; run it first or pass --task")
+    return records
+
+
+def curve_label(record: dict[str, Any]) -> str:
+    """Side and method, with the options a run changed from the recorded defaults (e.g. a learning rate) and, for a
+    peer, its cap: the cap sets where a peer's checkpoints fall, so runs under different caps are not pooled (ours
+    finish their fixed steps well inside any cap)."""
+    options = record.get("config", {}).get("command_line_options") or {}
+    extra = [f"{name}={value}" for name, value in sorted(options.items())]
+    if record["side"] != "stochact":
+        extra.append(f"cap {record['cap_s']:g} s")
+    return f"{record['side']} {record['method']}" + (f" ({', '.join(extra)})" if extra else "")
+
+
+def pooled_curves(records: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """Per curve (`curve_label`), its points in order, pooled over training seeds: successes and episodes summed,
+    steps and seconds averaged, with the Wilson interval of the pooled rate."""
+    curves: dict[str, list[dict[str, Any]]] = {}
+    for label in sorted({curve_label(r) for r in records}):
+        mine = [r for r in records if curve_label(r) == label]
+        points = []
+        for point in sorted({r["point"] for r in mine}):
+            at = [r for r in mine if r["point"] == point]
+            wins, total = sum(r["successes"] for r in at), sum(r["episodes"] for r in at)
+            points.append({"steps": round(statistics.mean(r["steps"] for r in at)),
+                           "seconds": statistics.mean(r["seconds"] for r in at), "successes": wins, "episodes": total,
+                           "seeds": len(at), "ci95": wilson(wins, total)})
+        curves[label] = points
+    return curves
+
+
 def plot(results: Path, task: str, path: Path) -> None:
-    """Success against seconds for every (side, method) of `task` in `results`, pooled over seeds per point."""
+    """Success against seconds for every curve of `task` in `results`, pooled over seeds per point."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -394,32 +444,20 @@ def plot(results: Path, task: str, path: Path) -> None:
 
     from stochact.outputs import save_figure
 
-    if not results.is_file():
-        raise SystemExit(f"error: no results file {results}; run without --plot-only first, or pass --results")
-    records = [r for r in map(json.loads, results.read_text().splitlines()) if r.get("task") == task and "point" in r]
-    if not records:
-        raise SystemExit(f"error: {results} holds no learning-curve points for task {task!r}; run it first or pass --task")
+    records = curve_records(results, task)
     figure, axes = plt.subplots(figsize=(7, 4.5))
-    for side, method in sorted({(r["side"], r["method"]) for r in records}):
-        mine = [r for r in records if (r["side"], r["method"]) == (side, method)]
-        points = sorted({r["point"] for r in mine})
-        x, y, low, high = [], [], [], []
-        for point in points:
-            at = [r for r in mine if r["point"] == point]
-            wins, total = sum(r["successes"] for r in at), sum(r["episodes"] for r in at)
-            bounds = wilson(wins, total)
-            x.append(statistics.mean(r["seconds"] for r in at))
-            y.append(wins / total)
-            low.append(bounds[0])
-            high.append(bounds[1])
-        line, = axes.plot(x, y, marker="o" if side == "stochact" else "s", linestyle="-" if side == "stochact" else "--",
-                          label=f"{side} {method}")
-        axes.fill_between(x, low, high, color=line.get_color(), alpha=0.15)
+    for label, points in pooled_curves(records).items():
+        side = label.split()[0]
+        x = [p["seconds"] for p in points]
+        line, = axes.plot(x, [p["successes"] / p["episodes"] for p in points], marker=SIDE_MARKERS.get(side, "s"),
+                          linestyle="-" if side == "stochact" else "--", label=label)
+        axes.fill_between(x, [p["ci95"][0] for p in points], [p["ci95"][1] for p in points], color=line.get_color(),
+                          alpha=0.15)
     cap = max(r["cap_s"] for r in records)
     axes.axvline(cap, color="grey", linewidth=0.8, linestyle=":")
     axes.set_xscale("log")
     axes.xaxis.set_major_formatter(ScalarFormatter())
-    axes.set_xlabel("training wall-clock seconds (1 thread; LeRobot's include its start-up)")
+    axes.set_xlabel("training wall-clock seconds (1 thread; the peers' include their start-up and data loading)")
     axes.set_ylabel("success (95% Wilson interval)")
     axes.set_ylim(-0.02, 1.02)
     seeds = len({r["seed"] for r in records})
@@ -431,12 +469,77 @@ def plot(results: Path, task: str, path: Path) -> None:
     print(f"wrote {path}")
 
 
+def table(results: Path, task: str) -> str:
+    """The markdown table of `task`'s curves: every point (steps, seconds: successes of episodes, pooled over
+    seeds), the best point with its interval, and the seconds it took to get there."""
+    rows = ["| curve | seeds | steps (seconds): successes | best [95% CI] | at (s) |", "|---|---|---|---|---|"]
+    for label, points in pooled_curves(curve_records(results, task)).items():
+        cells = ", ".join(f"{p['steps']} ({p['seconds']:.0f}): {p['successes']}/{p['episodes']}" for p in points)
+        best = max(points, key=_score)
+        at = f"{best['seconds']:.0f}" if best["successes"] else "—"
+        rows.append(f"| {label} | {max(p['seeds'] for p in points)} | {cells} | {_rate(best)} | {at} |")
+    return "\n".join(rows)
+
+
+def summary(results: list[Path]) -> str:
+    """One markdown row per task in `results`: our best curve's best point against the best peer curve's, their
+    ratio, and each side at the other's best time (equal wall-clock). The ratio's bounds divide the Wilson
+    bounds (ours low / peer high, ours high / peer low): conservative, as neither rate is known exactly."""
+    rows = [("| task | seeds (ours / peer) | ours: best [95% CI] at s | peer: best [95% CI] at s | ratio [bounds] | "
+             "peer at our best time | ours at the peer's best time |"), "|---|---|---|---|---|---|---|"]
+    for path in results:
+        records = [r for r in map(json.loads, path.read_text().splitlines()) if "point" in r]
+        for task in sorted({r["task"] for r in records}):
+            curves = pooled_curves([r for r in records if r["task"] == task])
+            best = {label: max(points, key=_score) for label, points in curves.items()}
+            ours = {label: point for label, point in best.items() if label.startswith("stochact ")}
+            peers = {label: point for label, point in best.items() if not label.startswith("stochact ")}
+            if not ours or not peers:
+                continue
+            mine, theirs = _best_curve(ours), _best_curve(peers)
+            a, b = best[mine], best[theirs]
+            rate_a, rate_b = a["successes"] / a["episodes"], b["successes"] / b["episodes"]
+            ratio = f"{rate_a / rate_b:.2f} [{a['ci95'][0] / b['ci95'][1]:.2f}, " + (
+                f"{a['ci95'][1] / b['ci95'][0]:.2f}]" if b["ci95"][0] > 0 else "inf]") if rate_b else "inf"
+            peer_at = f"at {b['seconds']:.0f}" if b["successes"] else "at every point"
+            ours_then = _at_time(curves[mine], b["seconds"]) if b["successes"] else "—"
+            rows.append(f"| {task.split('/')[-1]} | {a['seeds']} / {b['seeds']} | {mine.split(' ', 1)[1]}: {_rate(a)} at "
+                        f"{a['seconds']:.0f} | {theirs}: {_rate(b)} {peer_at} | {ratio} | "
+                        f"{_at_time(curves[theirs], a['seconds'])} | {ours_then} |")
+    return "\n".join(rows)
+
+
+def _score(point: dict[str, Any]) -> tuple[float, float]:
+    """A point's rank: the higher success rate, then the earlier."""
+    return point["successes"] / point["episodes"], -point["seconds"]
+
+
+def _best_curve(best: dict[str, dict[str, Any]]) -> str:
+    return max(best, key=lambda label: _score(best[label]))
+
+
+def _rate(point: dict[str, Any]) -> str:
+    low, high = point["ci95"]
+    return f"{100 * point['successes'] / point['episodes']:.0f}% [{100 * low:.0f}, {100 * high:.0f}]"
+
+
+def _at_time(points: list[dict[str, Any]], seconds: float) -> str:
+    """A curve's latest point at or before `seconds`: what it had reached by then."""
+    before = [p for p in points if p["seconds"] <= seconds]
+    return f"{_rate(before[-1])} ({before[-1]['seconds']:.0f} s)" if before else "no checkpoint yet"
+
+
 # ----------------------------------------------------------------------------------------------- main
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="stochact/Reach-v0", help="stochact task id")
     parser.add_argument("--env-kwargs", type=json.loads, default={"obs_mode": "state"}, help="the task's env kwargs, JSON")
     parser.add_argument("--task-text", default="reach the target", help="the export's language instruction")
+    parser.add_argument("--environment-keys", default=None,
+                        help="observation keys LeRobot sees as observation.environment_state (stochact export's option)")
+    parser.add_argument("--state-keys", default=None,
+                        help="observation keys LeRobot sees as observation.state (stochact export's option); the car's "
+                             "flat observation goes to both, for ACT: --environment-keys observation --state-keys observation")
     parser.add_argument("--demos", type=int, default=15, help="demonstrations per training seed")
     parser.add_argument("--methods", default="autoregressive,independent", help="our heads, comma-separated ('' for none)")
     parser.add_argument("--lerobot-policies", default="act,diffusion,vqbet", help=f"of {', '.join(LEROBOT_CONFIGS)} ('' for none)")
@@ -445,13 +548,17 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--cap-seconds", type=float, default=600, help="wall-clock cap per (method, seed) training run")
     parser.add_argument("--points", type=int, default=4, help="checkpoints evaluated per run")
     parser.add_argument("--our-steps", type=int, default=3000, help="stochact's gradient steps (the reproduction's)")
-    parser.add_argument("--seeds", type=int, default=1, help="training seeds 0 .. seeds - 1")
+    parser.add_argument("--seeds", type=int, default=1, help="training seeds first-seed .. first-seed + seeds - 1")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first training seed (to add seeds to a results file)")
     parser.add_argument("--episodes", type=int, default=50, help="evaluation episodes per checkpoint")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of every training and rollout")
     parser.add_argument("--work", type=Path, default=ROOT / "runs" / "peers_curves", help="datasets, runs and logs")
     parser.add_argument("--results", type=Path, default=ROOT / "docs" / "results" / "peers_curves.jsonl")
     parser.add_argument("--plot", type=Path, default=None, help="default: docs/results/peers_<task name>.png")
     parser.add_argument("--plot-only", action="store_true", help="only re-plot --task from --results")
+    parser.add_argument("--table", action="store_true", help="only print --task's markdown table from --results")
+    parser.add_argument("--summary", type=Path, nargs="+", metavar="RESULTS",
+                        help="only print the per-task comparison (ours against the best peer) of these results files")
     parser.add_argument("--rollout-lerobot", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--dataset", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--eval-seed", type=int, help=argparse.SUPPRESS)
@@ -473,8 +580,8 @@ def parse_args() -> argparse.Namespace:
         except json.JSONDecodeError:
             options.setdefault(policy, {})[name] = text
     args.lerobot_option = options
-    if args.points < 1 or args.seeds < 1 or args.episodes < 1 or args.cap_seconds <= 0 or args.our_steps < args.points:
-        parser.error("need --points, --seeds, --episodes >= 1, --cap-seconds > 0 and --our-steps >= --points")
+    if args.points < 1 or args.seeds < 1 or args.first_seed < 0 or args.episodes < 1 or args.cap_seconds <= 0 or args.our_steps < args.points:
+        parser.error("need --points, --seeds, --episodes >= 1, --first-seed >= 0, --cap-seconds > 0 and --our-steps >= --points")
     if args.plot is None:
         args.plot = ROOT / "docs" / "results" / f"peers_{args.task.split('/')[-1].split('-')[0]}.png"
     return args
@@ -485,6 +592,12 @@ def main() -> None:
     if args.rollout_lerobot:
         rollout_main(args)
         return
+    if args.table:
+        print(table(args.results, args.task))
+        return
+    if args.summary:
+        print(summary(args.summary))
+        return
     if not args.plot_only:
         import stochact
 
@@ -493,7 +606,7 @@ def main() -> None:
             raise SystemExit(f"error: unknown --methods {unknown}; known: {', '.join(stochact.methods())}")
         if args.lerobot_policies and not (LEROBOT_VENV / "bin" / "lerobot-train").is_file():
             raise SystemExit(f"error: no lerobot-train in {LEROBOT_VENV}; install LeRobot 0.4.4 there (docs/peers.md)")
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             dataset = ensure_dataset(args.work, args.task, args.env_kwargs, args.demos, seed)
             for method in args.methods:
                 append_records(args.results, run_ours(method, dataset, args.work, seed, args))

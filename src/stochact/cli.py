@@ -430,6 +430,16 @@ def export(
         None, min=1, help="Frames per second (default: the source's LeRobot fps, else the env's control rate)."
     ),
     task: str = typer.Option("", help="Language instruction stored as every frame's task."),
+    environment_keys: Optional[str] = typer.Option(
+        None,
+        help="Comma-separated vector observation keys that LeRobot sees as observation.environment_state "
+        "(default: object_state, achieved_goal, desired_goal where present; a flat observation is 'observation').",
+    ),
+    state_keys: Optional[str] = typer.Option(
+        None,
+        help="Comma-separated vector observation keys that LeRobot sees as observation.state (default: every "
+        "vector not in the environment state); a key may be in both.",
+    ),
     memory_budget: Optional[str] = typer.Option(None, help=MEMORY_BUDGET_HELP),
     trust_env_module: Optional[list[str]] = typer.Option(None, help=TRUST_HELP),
     allow_external_storage: bool = typer.Option(False, help=ALLOW_EXTERNAL_HELP),
@@ -451,8 +461,13 @@ def export(
             if fps != source_fps:
                 typer.echo(f"note: {dataset} runs at {source_fps:g} fps; exported at {fps} fps (pass --fps to choose)",
                            err=True)
-        export_lerobot(demos, info, out, fps=fps, task=task)
+        export_lerobot(demos, info, out, fps=fps, task=task, environment_keys=_key_list(environment_keys),
+                       state_keys=_key_list(state_keys))
     typer.echo(f"wrote {len(info.episodes)} episodes ({len(demos)} frames at {fps} fps) as a LeRobot v3.0 dataset to {out}")
+
+
+def _key_list(keys: str | None) -> list[str] | None:
+    return None if keys is None else [key for key in keys.split(",") if key]
 
 
 def _load_dataset(dataset: Path, memory_budget: str | None, allow_external: bool, **options: Any):

@@ -233,6 +233,30 @@ def test_flat_observations_round_trip_as_observation_state(tmp_path):
     assert back_info.observation_space == info.observation_space and back_info.env_name is None
 
 
+def test_a_flat_observation_can_be_both_robot_and_environment_state(tmp_path):
+    """The car's line sensors are its only observation; LeRobot's ACT needs a robot state and an environment
+    state, so the export can give the one vector as both, and reads it back once."""
+    rng = np.random.default_rng(3)
+    demos = Demonstrations(rng.random((7, 8)).astype(np.float32), rng.random((7, 2)).astype(np.float32))
+    info = DatasetInfo(None, None, {}, None, spaces.Box(0, 1, (8,), np.float32), spaces.Box(0, 1, (2,), np.float32),
+                       "data", (EpisodeInfo("demo_0", 0, 7, None, None, None, None),))
+    root = export_lerobot(demos, info, tmp_path / "car", fps=5, environment_keys=["observation"], state_keys=["observation"])
+    table = pq.read_table(root / "data/chunk-000/file-000.parquet")
+    for name in ("observation.state", "observation.environment_state"):
+        np.testing.assert_array_equal(np.stack(table.column(name).to_numpy(zero_copy_only=False)), demos.observations)
+    back, _ = load_lerobot(root)
+    np.testing.assert_array_equal(back.observations, demos.observations)
+    with pytest.raises(ValueError, match=r"robot state keys \['sensors'\] are not vector observations"):
+        state_layout({"observation": demos.observations}, state_keys=["sensors"])
+
+    data = root / "data/chunk-000/file-000.parquet"
+    changed = np.stack(table.column("observation.state").to_numpy(zero_copy_only=False)) + 1
+    index = table.schema.get_field_index("observation.state")
+    pq.write_table(table.set_column(index, table.schema.field(index), pa.array(list(changed), type=table.schema.field(index).type)), data)
+    with pytest.raises(ValueError, match="'observation' is in two state features with different values"):
+        load_lerobot(root)
+
+
 def test_bad_folders_give_one_line_errors(tmp_path):
     _write_foreign(tmp_path / "old")
     info = json.loads((tmp_path / "old/meta/info.json").read_text())

@@ -174,12 +174,16 @@ def load_lerobot(
             values = _feature_array(table, name, features[name], root)[order]
         if name in layout:  # a vector stochact concatenated: back to its observations
             edges = np.cumsum([size for _, size in layout[name]])[:-1]
-            observations.update(zip([key for key, _ in layout[name]], np.split(values, edges, axis=1)))
+            for (key, _), part in zip(layout[name], np.split(values, edges, axis=1)):
+                if key in observations and not np.array_equal(observations[key], part):
+                    raise ValueError(f"{root}: observation {preview(key)} is in two state features with different values")
+                observations[key] = part
         else:
             observations[observation_key(name)] = values
     if not observations:
         raise ValueError(f"{root} declares no observation.* feature")
-    if len(observations) != sum(len(layout.get(name, [None])) for name in observation_features):
+    laid_out = {key for parts in layout.values() for key, _ in parts}
+    if len(observations) != len(laid_out) + sum(name not in layout for name in observation_features):
         raise ValueError(f"{root}: observation features {observation_features} collide once their prefixes are dropped")
     if list(observations) == ["state"] and observations["state"].ndim == 2:
         observations = {ARRAY_OBS_KEY: observations["state"]}  # a foreign state-only dataset reads as a flat array
@@ -362,25 +366,29 @@ def _with_image_shapes(space: spaces.Space, observations: dict[str, np.ndarray])
 
 # ----------------------------------------------------------------------------------------------- writer
 def state_layout(
-    observations: dict[str, np.ndarray], environment_keys: Collection[str] | None = None
+    observations: dict[str, np.ndarray],
+    environment_keys: Collection[str] | None = None,
+    state_keys: Collection[str] | None = None,
 ) -> dict[str, list[str]]:
     """Which vector observations make up `observation.state` and which `observation.environment_state`.
 
     LeRobot's policies read the robot's own state as one `observation.state` vector and what the world is
     (objects, targets) as `observation.environment_state`; ACT and Diffusion Policy without a camera refuse to
     train on a robot state alone. The rule: the keys in `environment_keys` (default: those of
-    `ENVIRONMENT_KEYS` the observation has) form the environment state, every other vector the robot state,
-    each in the observation's key order. An empty group gets no feature.
+    `ENVIRONMENT_KEYS` the observation has) form the environment state, and the keys in `state_keys` (default:
+    every other vector) the robot state, each in the observation's key order. A key may be in both: a car whose
+    only observation is its line sensors gives LeRobot that vector as both. An empty group gets no feature.
     """
     vectors = [key for key, values in observations.items() if not _is_image(values)]
-    if environment_keys is None:
-        environment = [key for key in vectors if key in ENVIRONMENT_KEYS]
-    else:
-        unknown = sorted(set(environment_keys) - set(vectors))
+    for name, keys in (("environment state", environment_keys), ("robot state", state_keys)):
+        unknown = sorted(set(keys or ()) - set(vectors))
         if unknown:
-            raise ValueError(f"environment state keys {unknown} are not vector observations; the dataset's are {vectors}")
-        environment = [key for key in vectors if key in environment_keys]
-    groups = {STATE: [key for key in vectors if key not in environment], ENV_STATE: environment}
+            raise ValueError(f"{name} keys {unknown} are not vector observations; the dataset's are {vectors}")
+    if environment_keys is None:
+        environment_keys = ENVIRONMENT_KEYS
+    environment = [key for key in vectors if key in environment_keys]
+    state = [key for key in vectors if key not in environment] if state_keys is None else [key for key in vectors if key in state_keys]
+    groups = {STATE: state, ENV_STATE: environment}
     return {name: keys for name, keys in groups.items() if keys}
 
 
@@ -393,6 +401,7 @@ def export_lerobot(
     task: str = "",
     robot_type: str | None = None,
     environment_keys: Collection[str] | None = None,
+    state_keys: Collection[str] | None = None,
     video: VideoConfig = VideoConfig(),
 ) -> Path:
     """Write `demos` as a LeRobot v3.0 dataset in the new folder `out`: one data file, one MP4 per camera,
@@ -418,7 +427,7 @@ def export_lerobot(
     for key, values in observations.items():
         if not _is_image(values) and values.ndim != 2:
             raise ValueError(f"observation {key!r} of shape {values.shape[1:]} is neither a vector nor an RGB image")
-    layout = state_layout(observations, environment_keys)
+    layout = state_layout(observations, environment_keys, state_keys)
     columns: dict[str, np.ndarray] = {ACTION: np.asarray(demos.actions, dtype=np.float32)}
     columns.update({name: np.concatenate([observations[key] for key in keys], axis=1).astype(np.float32) for name, keys in layout.items()})
     videos = {IMAGES_PREFIX + key: values for key, values in observations.items() if _is_image(values)}
