@@ -9,6 +9,10 @@ converts observations in and actions out. A discrete action dimension, which LeR
 number, is rounded to the nearest category. Episodes, seeds and success are `stochact.evaluation.evaluate.evaluate`'s:
 episode i is reset with seed + i, one env at a time (LeRobot's action queue is shared by the batch).
 
+The line also gives, per state feature, the largest |value| each element took after LeRobot's normalisation over
+the rollouts, beside the largest the demonstrations reach: whether a failing policy was fed states outside what
+it trained on.
+
 Run in the LeRobot venv (docs/peers.md); it prints one JSON line and writes it to --out when given:
 
     HF_HUB_OFFLINE=1 MUJOCO_GL=egl /tmp/stochact-lerobot/bin/python benchmarks/peers/lerobot_rollout.py \\
@@ -59,6 +63,9 @@ class LeRobotPolicy:
             config, pretrained_path=str(policy_dir), preprocessor_overrides={"device_processor": {"device": "cpu"}}
         )
         self.task = str(pandas.read_parquet(dataset / TASKS_FILE).index[0])  # the export gives every frame one task
+        self.stats = json.loads((dataset / "meta" / "stats.json").read_text())
+        self.largest_input: dict[str, np.ndarray] = {}
+        """Per state feature, the largest |value| each element took after LeRobot's normalisation, over every step."""
 
     def batch(self, observations: Any) -> dict[str, Any]:
         """A batch of env observations as LeRobot's features: float32 vectors, (B, 3, H, W) images in [0, 1]."""
@@ -99,11 +106,23 @@ class _Actor:
 
     def act(self, observations: Any, generator: torch.Generator | None = None) -> np.ndarray:
         with torch.inference_mode():
-            action = self.owner.policy.select_action(self.owner.preprocess(self.owner.batch(observations)))
+            inputs = self.owner.preprocess(self.owner.batch(observations))
+            for name in self.owner.layout:
+                seen = inputs[name].abs().amax(0).numpy()
+                self.owner.largest_input[name] = np.maximum(self.owner.largest_input.get(name, seen), seen)
+            action = self.owner.policy.select_action(inputs)
             return self.owner.to_env(self.owner.postprocess(action))
 
     def reset(self, slot: int) -> None:
         self.owner.policy.reset()
+
+
+def demonstration_extremes(stats: dict[str, list[float]]) -> list[float]:
+    """The largest |(x - mean) / std| each element took in the demonstrations (LeRobot's MEAN_STD normalisation,
+    its default for state features): what the policy's inputs stayed within during training."""
+    mean, std = np.asarray(stats["mean"]), np.asarray(stats["std"])
+    reach = np.maximum(np.abs(np.asarray(stats["min"]) - mean), np.abs(np.asarray(stats["max"]) - mean))
+    return np.round(reach / (std + 1e-8), 1).tolist()  # LeRobot divides by std + 1e-8
 
 
 def main() -> None:
@@ -132,6 +151,8 @@ def main() -> None:
         "success_ci95": result.success_ci95,
         "failures": result.failures,
         "seconds": round(time.perf_counter() - start, 1),
+        "largest_normalized_input": {name: np.round(seen, 1).tolist() for name, seen in policy.largest_input.items()},
+        "largest_normalized_demonstration": {name: demonstration_extremes(policy.stats[name]) for name in policy.layout},
     })
     print(line)
     if args.out is not None:
