@@ -75,6 +75,23 @@ class PeerCell:
 
 
 # ----------------------------------------------------------------------------------------------- robomimic side
+def config_value(config, path: str) -> Any:
+    """The value at a dotted path of a robomimic config ("train.batch_size")."""
+    node = config
+    for name in path.split("."):
+        node = node[name]
+    return node
+
+
+def set_config_value(config, path: str, value: Any) -> None:
+    """Set a dotted path of a robomimic config (inside `values_unlocked()`)."""
+    *parents, leaf = path.split(".")
+    node = config
+    for name in parents:
+        node = node[name]
+    node[leaf] = value
+
+
 def robomimic_config(variant: str, dataset: Path, obs_keys: list[str], steps: int, seed: int, out: Path):
     """robomimic's `bc` config with `variant`'s policy switched on and our budget; nothing else changed."""
     from robomimic.config import config_factory
@@ -84,11 +101,7 @@ def robomimic_config(variant: str, dataset: Path, obs_keys: list[str], steps: in
     config = config_factory("bc")
     with config.values_unlocked():
         for path, value in CONFIGS[variant].items():
-            *parents, leaf = path.split(".")
-            node = config.algo
-            for parent in parents:
-                node = node[parent]
-            node[leaf] = value
+            set_config_value(config.algo, path, value)
         config.train.data = str(dataset)
         config.train.output_dir = str(out)
         config.train.batch_size = BATCH_SIZE

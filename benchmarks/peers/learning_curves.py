@@ -498,13 +498,10 @@ def summary(results: list[Path]) -> str:
                 continue
             mine, theirs = _best_curve(ours), _best_curve(peers)
             a, b = best[mine], best[theirs]
-            rate_a, rate_b = a["successes"] / a["episodes"], b["successes"] / b["episodes"]
-            ratio = f"{rate_a / rate_b:.2f} [{a['ci95'][0] / b['ci95'][1]:.2f}, " + (
-                f"{a['ci95'][1] / b['ci95'][0]:.2f}]" if b["ci95"][0] > 0 else "inf]") if rate_b else "inf"
             peer_at = f"at {b['seconds']:.0f}" if b["successes"] else "at every point"
             ours_then = _at_time(curves[mine], b["seconds"]) if b["successes"] else "—"
             rows.append(f"| {task.split('/')[-1]} | {a['seeds']} / {b['seeds']} | {mine.split(' ', 1)[1]}: {_rate(a)} at "
-                        f"{a['seconds']:.0f} | {theirs}: {_rate(b)} {peer_at} | {ratio} | "
+                        f"{a['seconds']:.0f} | {theirs}: {_rate(b)} {peer_at} | {_ratio(a, b)} | "
                         f"{_at_time(curves[theirs], a['seconds'])} | {ours_then} |")
     return "\n".join(rows)
 
@@ -512,6 +509,16 @@ def summary(results: list[Path]) -> str:
 def _score(point: dict[str, Any]) -> tuple[float, float]:
     """A point's rank: the higher success rate, then the earlier."""
     return point["successes"] / point["episodes"], -point["seconds"]
+
+
+def _ratio(ours: dict[str, Any], peer: dict[str, Any]) -> str:
+    """Our success rate over the peer's, with the Wilson bounds divided crosswise; "inf" where a divisor is 0."""
+    def divide(a: float, b: float) -> str:
+        return f"{a / b:.2f}" if b > 0 else "inf"
+
+    (low_a, high_a), (low_b, high_b) = ours["ci95"], peer["ci95"]
+    rate_a, rate_b = ours["successes"] / ours["episodes"], peer["successes"] / peer["episodes"]
+    return divide(rate_a, rate_b) if not rate_b else f"{divide(rate_a, rate_b)} [{divide(low_a, high_b)}, {divide(high_a, low_b)}]"
 
 
 def _best_curve(best: dict[str, dict[str, Any]]) -> str:

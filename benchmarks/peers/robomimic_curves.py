@@ -73,19 +73,6 @@ ROBOMIMIC_BUDGET = (
     "algo.optim_params.policy.learning_rate.decay_factor",
 )
 """Settings kept at robomimic's defaults (peer_robomimic's config puts the first two at our budget)."""
-def config_value(config, path: str) -> Any:
-    node = config
-    for name in path.split("."):
-        node = node[name]
-    return node
-
-
-def set_config_value(config, path: str, value: Any) -> None:
-    *parents, leaf = path.split(".")
-    node = config
-    for name in parents:
-        node = node[name]
-    node[leaf] = value
 
 
 def variant_config(variant: str, dataset: Path, keys: list[str], seed: int, out: Path):
@@ -94,13 +81,17 @@ def variant_config(variant: str, dataset: Path, keys: list[str], seed: int, out:
     from robomimic.config import config_factory
 
     defaults = config_factory("bc")
-    steps = config_value(defaults, "train.num_epochs") * config_value(defaults, "experiment.epoch_every_n_steps")
+
+    def default(path: str) -> Any:
+        return peer_robomimic.config_value(defaults, path)
+
+    steps = default("train.num_epochs") * default("experiment.epoch_every_n_steps")
     config = peer_robomimic.robomimic_config("bc", dataset, keys, steps, seed, out)
-    settings = {**{path: config_value(defaults, path) for path in ROBOMIMIC_BUDGET}, **VARIANT_SETTINGS[variant]}
+    settings = {**{path: default(path) for path in ROBOMIMIC_BUDGET}, **VARIANT_SETTINGS[variant]}
     with config.values_unlocked():
-        for path, value in settings.items():
-            set_config_value(config, path, value)
-    changes = {path: {"used": value, "robomimic_default": config_value(defaults, path)} for path, value in settings.items()}
+        for path, used in settings.items():
+            peer_robomimic.set_config_value(config, path, used)
+    changes = {path: {"used": used, "robomimic_default": default(path)} for path, used in settings.items()}
     return config, json.loads(json.dumps(changes))  # tuples as lists, as the JSON line has them
 
 
